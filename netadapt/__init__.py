@@ -1,0 +1,26 @@
+"""netadapt: hardware-aware NetAdapt channel pruning for PyTorch encoder-decoders."""
+
+__version__ = "0.1.0"
+
+from netadapt.config import RunConfig, dump_config, load_config  # noqa: E402
+from netadapt.errors import ConfigError, DataError, ModelError, NetadaptError, RunError  # noqa: E402
+from netadapt.models import create_model, list_models, register_model  # noqa: E402
+from netadapt.oracles import create_oracle, list_oracles, register_oracle  # noqa: E402
+
+__all__ = [
+    "__version__",
+    "RunConfig",
+    "load_config",
+    "dump_config",
+    "create_model",
+    "list_models",
+    "register_model",
+    "create_oracle",
+    "list_oracles",
+    "register_oracle",
+    "NetadaptError",
+    "ConfigError",
+    "ModelError",
+    "DataError",
+    "RunError",
+]

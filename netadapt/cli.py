@@ -1,0 +1,66 @@
+"""The `netadapt` command line. Errors are one line on stderr; exit 2 for bad input, 1 for a failed run."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from typing import Callable
+
+from netadapt import __version__
+from netadapt.errors import NetadaptError
+
+__all__ = ["main", "build_parser"]
+
+
+def _add_set(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+                        help="override a config key (dotted path, YAML value), e.g. --set model.encoder=resnet18")
+
+
+def _cmd_profile(args: argparse.Namespace) -> int:
+    from netadapt.config import load_config
+    from netadapt.profile import format_profile, profile_config
+
+    cfg = load_config(args.config, args.overrides)
+    report = profile_config(cfg, oracle=args.oracle)
+    if args.json:
+        print(json.dumps(report))
+    else:
+        print(format_profile(report, title=f"{args.config}  ({cfg.model.name}, input {list(cfg.input_size)})"))
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="netadapt", description="Hardware-aware NetAdapt channel pruning.")
+    parser.add_argument("--version", action="version", version=f"netadapt {__version__}")
+    parser.add_argument("--debug", action="store_true", help="show the full traceback on errors")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
+
+    p = sub.add_parser("profile", help="per-layer weights and MACs of the configured model, and its resource")
+    p.add_argument("config", help="experiment YAML file")
+    _add_set(p)
+    p.add_argument("--oracle", default=None, help="resource oracle to report (default: resource.oracle)")
+    p.add_argument("--json", action="store_true", help="print one JSON object instead of a table")
+    p.set_defaults(func=_cmd_profile)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    func: Callable[[argparse.Namespace], int] = args.func
+    try:
+        return func(args)
+    except NetadaptError as err:
+        if args.debug:
+            raise
+        print(f"netadapt: error: {err}", file=sys.stderr)
+        return err.exit_code
+    except KeyboardInterrupt:
+        print("netadapt: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

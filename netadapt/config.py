@@ -1,0 +1,197 @@
+"""Run configuration: YAML (safe_load) into a frozen dataclass tree, validated once at load.
+
+`load_config(path, overrides)` is the one entry point; `overrides` are `KEY=VALUE` strings, the same as the
+CLI's `--set`, with values parsed as YAML scalars or lists. Unknown keys, wrong types and out-of-range values
+are `ConfigError`s that name the key path and what is allowed.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Literal
+
+import yaml
+
+from netadapt.errors import ConfigError
+from netadapt.schema import from_dict, to_dict
+
+__all__ = [
+    "ModelConfig",
+    "DataConfig",
+    "ResourceConfig",
+    "RunConfig",
+    "load_config",
+    "config_from_dict",
+    "apply_overrides",
+    "dump_config",
+]
+
+
+@dataclass(frozen=True)
+class ModelConfig:
+    """`model:`; `options` holds the registered model's own keys (flattened into `model:` in YAML)."""
+
+    name: str = "fastdepth"
+    widths: tuple[int, ...] | None = None
+    checkpoint: str | None = None
+    options: Any = field(default=None, metadata={"flatten": True})
+
+
+@dataclass(frozen=True)
+class DataConfig:
+    """`data:` which data set, where it lives, and (synthetic) how many samples per split."""
+
+    name: Literal["synthetic", "nyu"] = "synthetic"
+    root: str | None = None
+    train_samples: int = field(default=2000, metadata={"min": 1})
+    val_samples: int = field(default=200, metadata={"min": 1})
+    test_samples: int = field(default=200, metadata={"min": 1})
+    seed: int = 0
+    cache_dir: str | None = None
+    workers: int = field(default=0, metadata={"min": 0})
+
+    def __post_init__(self):
+        if self.name == "nyu" and not self.root:
+            raise ConfigError("data.root: required with data.name=nyu (the folder holding train/ and val/)")
+
+
+@dataclass(frozen=True)
+class ResourceConfig:
+    """`resource:` which oracle measures a network, and the budget to prune to."""
+
+    oracle: str = "macs"
+    table: str | None = None
+    backend: Literal["onnxruntime", "torch"] = "onnxruntime"
+    device: Literal["cpu", "cuda"] = "cpu"
+    threads: int = field(default=2, metadata={"min": 1})
+    budget: float = field(default=0.5, metadata={"min": 0, "min_exclusive": True})
+
+
+@dataclass(frozen=True)
+class RunConfig:
+    """The whole run: one experiments/*.yaml file after overrides."""
+
+    name: str = "run"
+    seed: int = 0
+    device: Literal["cpu", "cuda", "auto"] = "auto"
+    input_size: tuple[int, int] = field(default=(224, 224), metadata={"min": 32})
+    model: ModelConfig = field(default_factory=ModelConfig)
+    data: DataConfig = field(default_factory=DataConfig)
+    resource: ResourceConfig = field(default_factory=ResourceConfig)
+
+
+_MODEL_COMMON_KEYS = ("name", "widths", "checkpoint")
+
+
+def _model_from_dict(raw: Any) -> ModelConfig:
+    from netadapt.models import get_model_spec
+
+    if raw is None:
+        raw = {}
+    if not isinstance(raw, dict):
+        raise ConfigError(f"model: must be a mapping of keys, got {raw!r}")
+    name = raw.get("name", ModelConfig.name)
+    if not isinstance(name, str):
+        raise ConfigError(f"model.name: must be a string, got {name!r}")
+    spec = get_model_spec(name)
+    option_keys = [f.name for f in dataclasses.fields(spec.options)]
+    for key in raw:
+        if key not in _MODEL_COMMON_KEYS and key not in option_keys:
+            allowed = ", ".join([*_MODEL_COMMON_KEYS, *option_keys])
+            raise ConfigError(f"model.{key}: unknown key (allowed under model for {name}: {allowed})")
+    common = from_dict(ModelConfig, {k: raw[k] for k in ("widths", "checkpoint") if k in raw}, "model")
+    options = from_dict(spec.options, {k: v for k, v in raw.items() if k in option_keys}, "model")
+    return dataclasses.replace(common, name=name, options=options)
+
+
+def config_from_dict(raw: Any, source: str = "config") -> RunConfig:
+    """Validate a plain dict (as from YAML) into a RunConfig."""
+    if raw is None:
+        raw = {}
+    if not isinstance(raw, dict):
+        raise ConfigError(f"{source}: the top level must be a mapping of keys, got {type(raw).__name__}")
+    rest = {k: v for k, v in raw.items() if k != "model"}
+    cfg = from_dict(RunConfig, rest)
+    cfg = dataclasses.replace(cfg, model=_model_from_dict(raw.get("model")))
+    _check_cross_keys(cfg)
+    return cfg
+
+
+def _check_cross_keys(cfg: RunConfig) -> None:
+    from netadapt.models import get_model_spec
+    from netadapt.oracles import list_oracles
+
+    spec = get_model_spec(cfg.model.name)
+    if spec.check is not None:
+        spec.check(cfg.model.options, cfg.model.widths, cfg.input_size)
+    if cfg.resource.oracle not in list_oracles():
+        raise ConfigError(
+            f"resource.oracle: unknown oracle {cfg.resource.oracle!r} (registered: {', '.join(list_oracles())})"
+        )
+
+
+def apply_overrides(raw: dict, overrides: list[str] | None) -> dict:
+    """Apply `KEY=VALUE` overrides (dotted keys, YAML-parsed values) to a raw config dict, in order."""
+    out = dict(raw or {})
+    for item in overrides or []:
+        if "=" not in item:
+            raise ConfigError(f"--set {item!r}: expected KEY=VALUE, e.g. --set model.encoder=resnet18")
+        key, text = item.split("=", 1)
+        key = key.strip()
+        if not key or any(not part for part in key.split(".")):
+            raise ConfigError(f"--set {item!r}: the key must be a dotted path such as model.encoder")
+        try:
+            value = yaml.safe_load(text) if text.strip() else None
+        except yaml.YAMLError as err:
+            raise ConfigError(f"--set {key}: value {text!r} is not valid YAML ({_yaml_reason(err)})") from None
+        node = out
+        parts = key.split(".")
+        for depth, part in enumerate(parts[:-1]):
+            child = node.get(part)
+            if child is None:
+                child = {}
+            elif not isinstance(child, dict):
+                raise ConfigError(f"--set {key}: {'.'.join(parts[: depth + 1])} is not a section")
+            node[part] = dict(child)
+            node = node[part]
+        node[parts[-1]] = value
+    return out
+
+
+def _yaml_reason(err: yaml.YAMLError) -> str:
+    mark = getattr(err, "problem_mark", None)
+    problem = getattr(err, "problem", None) or str(err).splitlines()[0]
+    if mark is not None:
+        return f"{problem} at line {mark.line + 1}, column {mark.column + 1}"
+    return problem
+
+
+def read_yaml(path: str | Path) -> Any:
+    """safe_load a YAML file; a missing file or malformed YAML is a ConfigError naming the file."""
+    path = Path(path)
+    if not path.is_file():
+        raise ConfigError(f"{path}: config file not found")
+    try:
+        return yaml.safe_load(path.read_text(encoding="utf-8"))
+    except yaml.YAMLError as err:
+        raise ConfigError(f"{path}: malformed YAML ({_yaml_reason(err)})") from None
+    except UnicodeDecodeError:
+        raise ConfigError(f"{path}: not a UTF-8 text file") from None
+
+
+def load_config(path: str | Path, overrides: list[str] | None = None) -> RunConfig:
+    """Load, override and validate an experiments/*.yaml file."""
+    raw = read_yaml(path)
+    if raw is not None and not isinstance(raw, dict):
+        raise ConfigError(f"{path}: the top level must be a mapping of keys, got {type(raw).__name__}")
+    try:
+        return config_from_dict(apply_overrides(raw or {}, overrides), str(path))
+    except ConfigError as err:
+        raise ConfigError(f"{path}: {err}") from None
+
+
+def dump_config(cfg: RunConfig) -> str:
+    """The resolved config as YAML; loading it back gives an equal RunConfig."""
+    return yaml.safe_dump(to_dict(cfg), sort_keys=False)

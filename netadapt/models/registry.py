@@ -1,0 +1,84 @@
+"""The model registry: `@register_model(name, options=...)`, `create_model(cfg)`, `list_models()`.
+
+A registered model is a builder `build(options, widths, input_size) -> nn.Module` plus a frozen dataclass of
+its own config keys (`options`), which the config loader validates under `model:`. Third-party models come in
+through the `netadapt.models` entry-point group.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+from importlib import metadata
+from typing import Any, Callable
+
+from netadapt.errors import ConfigError
+
+__all__ = ["ModelSpec", "register_model", "get_model_spec", "list_models", "create_model"]
+
+ENTRY_POINT_GROUP = "netadapt.models"
+
+
+@dataclass(frozen=True)
+class ModelSpec:
+    """What the registry knows of a model: how to build it and which config keys it takes."""
+
+    name: str
+    build: Callable[..., Any]
+    options: type
+    check: Callable[[Any, tuple[int, ...] | None, tuple[int, int]], None] | None = None
+
+
+_REGISTRY: dict[str, ModelSpec] = {}
+_entry_points_loaded = False
+
+
+def register_model(name: str, *, options: type, check: Callable | None = None):
+    """Decorator registering `build(options, widths, input_size)` under `name`."""
+    if not dataclasses.is_dataclass(options):
+        raise TypeError("register_model: options must be a dataclass type")
+
+    def decorator(build: Callable) -> Callable:
+        if name in _REGISTRY and _REGISTRY[name].build is not build:
+            raise ValueError(f"model {name!r} is already registered")
+        _REGISTRY[name] = ModelSpec(name=name, build=build, options=options, check=check)
+        return build
+
+    return decorator
+
+
+def _load_entry_points() -> None:
+    global _entry_points_loaded
+    if _entry_points_loaded:
+        return
+    _entry_points_loaded = True
+    for ep in metadata.entry_points(group=ENTRY_POINT_GROUP):
+        ep.load()
+
+
+def list_models() -> list[str]:
+    """Names of every registered model, built-in and from entry points."""
+    _load_entry_points()
+    return sorted(_REGISTRY)
+
+
+def get_model_spec(name: str) -> ModelSpec:
+    _load_entry_points()
+    if name not in _REGISTRY:
+        raise ConfigError(f"model.name: unknown model {name!r} (registered: {', '.join(list_models())})")
+    return _REGISTRY[name]
+
+
+def create_model(cfg: Any):
+    """Build the model a run config (or its `model` section) describes, loading `model.checkpoint` if set."""
+    from netadapt.checkpoint import load_checkpoint_into
+
+    model_cfg = getattr(cfg, "model", cfg)
+    input_size = tuple(getattr(cfg, "input_size", (224, 224)))
+    spec = get_model_spec(model_cfg.name)
+    if spec.check is not None:
+        spec.check(model_cfg.options, model_cfg.widths, input_size)
+    model = spec.build(model_cfg.options, model_cfg.widths, input_size)
+    if model_cfg.checkpoint:
+        load_checkpoint_into(model, model_cfg.checkpoint, model_cfg)
+    return model
