@@ -1,0 +1,89 @@
+"""The `netadapt` command line: profile output and one-line errors with exit code 2."""
+
+import json
+import subprocess
+import sys
+
+import pytest
+
+from netadapt.cli import main
+
+
+def test_profile_json_has_the_documented_keys(repo_root, capsys):
+    assert main(["profile", f"{repo_root}/experiments/fastdepth-paper-pruned.yaml", "--json"]) == 0
+    report = json.loads(capsys.readouterr().out)
+    assert set(report) == {"total", "encoder", "decoder", "layers", "resource"}
+    assert report["total"] == {"weights": 1343664, "macs": 366393384}
+    assert report["encoder"]["macs"] + report["decoder"]["macs"] == report["total"]["macs"]
+    assert set(report["layers"][0]) == {"name", "type", "in_channels", "out_channels", "weights", "macs"}
+    assert report["resource"] == {"macs": 366393384.0, "unit": "MACs"}
+
+
+def test_profile_oracle_option_picks_the_resource(repo_root, capsys):
+    assert main(["profile", f"{repo_root}/experiments/fastdepth.yaml", "--json", "--oracle", "params"]) == 0
+    report = json.loads(capsys.readouterr().out)
+    assert report["resource"] == {"params": float(report["total"]["weights"]), "unit": "weights"}
+
+
+def test_profile_table(repo_root, capsys):
+    assert main(["profile", f"{repo_root}/experiments/fastdepth.yaml"]) == 0
+    out = capsys.readouterr().out
+    assert "encoder.13.pw.conv" in out
+    assert "total    weights    3.933 M   MACs  736.659 M" in out
+
+
+def test_set_overrides_reach_the_model(repo_root, capsys):
+    assert main(["profile", f"{repo_root}/experiments/fastdepth.yaml", "--json",
+                 "--set", "model.encoder=resnet18", "--set", "model.skip=none"]) == 0
+    report = json.loads(capsys.readouterr().out)
+    assert report["encoder"]["weights"] == pytest.approx(11.7e6, rel=0.01)
+
+
+WIDTHS = "[16, 56, 88, 120, 144, 256, 408, 376, 272, 288, 296, 328, 480, 512, 200, 256, 120, 64, 16]"
+
+
+@pytest.mark.parametrize("text,sets,message", [
+    ("model:\n  name: segnet\n", [], "model.name: unknown model 'segnet' (registered: fastdepth)"),
+    ("model:\n  encoder: vgg\n", [], "model.encoder: unknown value 'vgg' (allowed: mobilenet, resnet18, resnet50)"),
+    ("{}", ["model.decoder=bilinear"],
+     "model.decoder: unknown value 'bilinear' (allowed: nnconv5, upconv, upproj, deconv5)"),
+    ("modle: {}\n", [], "modle: unknown key (allowed under the top level: name, seed, device, input_size, model, "
+                        "data, resource)"),
+    (f"model:\n  widths: {WIDTHS}\n", [],
+     "model.widths: skip-add joins encoder block 1 to decoder block 4, so widths[1] and widths[17] must be equal, "
+     "got 56 and 64"),
+    ("model:\n  widths: [32, 64]\n", [],
+     "model.widths: expected 19 widths (encoder blocks 0-13, then decoder blocks 1-5), got 2"),
+])
+def test_bad_input_is_one_line_and_exit_2(write_yaml, capsys, text, sets, message):
+    path = write_yaml(text)
+    argv = ["profile", path] + [a for s in sets for a in ("--set", s)]
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert err == f"netadapt: error: {path}: {message}\n"
+
+
+def test_missing_config_file(capsys, tmp_path):
+    assert main(["profile", str(tmp_path / "none.yaml")]) == 2
+    assert capsys.readouterr().err == f"netadapt: error: {tmp_path / 'none.yaml'}: config file not found\n"
+
+
+def test_malformed_yaml_file(write_yaml, capsys):
+    path = write_yaml("model:\n  encoder: [mobilenet\n")
+    assert main(["profile", path]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith(f"netadapt: error: {path}: malformed YAML (") and err.count("\n") == 1
+
+
+def test_console_script_exit_code_and_no_traceback(write_yaml):
+    path = write_yaml("model:\n  encoder: vgg\n")
+    proc = subprocess.run([sys.executable, "-m", "netadapt.cli", "profile", path], capture_output=True, text=True)
+    assert proc.returncode == 2
+    assert "Traceback" not in proc.stderr and proc.stderr.count("\n") == 1
+
+
+def test_debug_shows_the_traceback(write_yaml):
+    path = write_yaml("model:\n  encoder: vgg\n")
+    proc = subprocess.run([sys.executable, "-m", "netadapt.cli", "--debug", "profile", path],
+                          capture_output=True, text=True)
+    assert proc.returncode != 0 and "Traceback" in proc.stderr
