@@ -31,6 +31,35 @@ def _cmd_profile(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_train(args: argparse.Namespace) -> int:
+    from netadapt.config import load_config
+    from netadapt.reference import train_reference
+
+    cfg = load_config(args.config, args.overrides)
+    out = args.out or f"runs/{cfg.name}/reference"
+    summary = train_reference(cfg, out)
+    val = summary["val"]
+    print(f"trained {summary['steps']} steps in {summary['seconds']:.0f} s ({summary['images_per_s']:.1f} img/s); "
+          f"val delta1 {val['delta1']:.3f}, rmse {val['rmse']:.3f} m")
+    print(f"checkpoint: {out}/model.pt")
+    return 0
+
+
+def _cmd_eval(args: argparse.Namespace) -> int:
+    from netadapt.config import load_config
+    from netadapt.reference import evaluate_checkpoint
+
+    cfg = load_config(args.config, args.overrides)
+    metrics = evaluate_checkpoint(cfg, args.checkpoint, split=args.split)
+    if args.json:
+        print(json.dumps(metrics))
+    else:
+        print(f"{args.checkpoint} on the {args.split} split:")
+        for key, value in metrics.items():
+            print(f"  {key:<7} {value:.4f}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="netadapt", description="Hardware-aware NetAdapt channel pruning.")
     parser.add_argument("--version", action="version", version=f"netadapt {__version__}")
@@ -43,6 +72,20 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--oracle", default=None, help="resource oracle to report (default: resource.oracle)")
     p.add_argument("--json", action="store_true", help="print one JSON object instead of a table")
     p.set_defaults(func=_cmd_profile)
+
+    p = sub.add_parser("train", help="train the configured network with the pretrain settings")
+    p.add_argument("config", help="experiment YAML file")
+    _add_set(p)
+    p.add_argument("--out", default=None, help="output folder (default: runs/NAME/reference)")
+    p.set_defaults(func=_cmd_train)
+
+    p = sub.add_parser("eval", help="metrics of a checkpoint on the test split")
+    p.add_argument("config", help="experiment YAML file (task and data)")
+    _add_set(p)
+    p.add_argument("--checkpoint", required=True, help="checkpoint file (model.pt, final.pt, ...)")
+    p.add_argument("--split", default="test", choices=["train", "val", "test"], help="split to evaluate")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.set_defaults(func=_cmd_eval)
     return parser
 
 

@@ -21,6 +21,8 @@ __all__ = [
     "ModelConfig",
     "DataConfig",
     "ResourceConfig",
+    "TaskConfig",
+    "TrainConfig",
     "RunConfig",
     "load_config",
     "config_from_dict",
@@ -70,6 +72,31 @@ class ResourceConfig:
 
 
 @dataclass(frozen=True)
+class TaskConfig:
+    """`task:` what the network is trained and scored on; `metric` is the one NetAdapt maximises."""
+
+    name: str = "depth"
+    metric: str = "delta1"
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """A fine-tune: SGD with momentum on the task loss, for `steps` mini-batches (the paper's settings)."""
+
+    steps: int = field(default=600, metadata={"min": 0})
+    batch_size: int = field(default=8, metadata={"min": 1})
+    lr: float = field(default=0.01, metadata={"min": 0, "min_exclusive": True})
+    momentum: float = field(default=0.9, metadata={"min": 0, "max": 1})
+    weight_decay: float = field(default=1e-4, metadata={"min": 0})
+    schedule: Literal["constant", "cosine", "step"] = "cosine"
+    step_every: int = field(default=1000, metadata={"min": 1})
+    step_gamma: float = field(default=0.2, metadata={"min": 0, "min_exclusive": True, "max": 1})
+    warmup_steps: int = field(default=0, metadata={"min": 0})
+    channels_last: bool = False
+    max_grad_norm: float | None = field(default=None, metadata={"min": 0, "min_exclusive": True})
+
+
+@dataclass(frozen=True)
 class RunConfig:
     """The whole run: one experiments/*.yaml file after overrides."""
 
@@ -80,6 +107,8 @@ class RunConfig:
     model: ModelConfig = field(default_factory=ModelConfig)
     data: DataConfig = field(default_factory=DataConfig)
     resource: ResourceConfig = field(default_factory=ResourceConfig)
+    task: TaskConfig = field(default_factory=TaskConfig)
+    pretrain: TrainConfig = field(default_factory=TrainConfig)
 
 
 _MODEL_COMMON_KEYS = ("name", "widths", "checkpoint")
@@ -126,6 +155,12 @@ def _check_cross_keys(cfg: RunConfig) -> None:
     spec = get_model_spec(cfg.model.name)
     if spec.check is not None:
         spec.check(cfg.model.options, cfg.model.widths, cfg.input_size)
+    from netadapt.tasks import get_task_spec
+
+    spec_task = get_task_spec(cfg.task.name)
+    if cfg.task.metric not in spec_task.metrics:
+        raise ConfigError(f"task.metric: unknown metric {cfg.task.metric!r} for task {cfg.task.name} "
+                          f"(allowed: {', '.join(spec_task.metrics)})")
     if cfg.resource.oracle not in list_oracles():
         raise ConfigError(
             f"resource.oracle: unknown oracle {cfg.resource.oracle!r} (registered: {', '.join(list_oracles())})"

@@ -1,0 +1,113 @@
+"""The fine-tune loop: it learns, it repeats exactly under a seed, it stops on a diverging loss; train/eval CLI."""
+
+import json
+import math
+
+import pytest
+import torch
+
+from netadapt import create_model
+from netadapt.cli import main
+from netadapt.config import TrainConfig, config_from_dict
+from netadapt.tasks import create_task
+from netadapt.train import TrainingDiverged, finetune, lr_factor
+
+SMALL = {
+    "input_size": [64, 64],
+    "device": "cpu",
+    "data": {"train_samples": 64, "val_samples": 8, "test_samples": 8},
+}
+
+
+def small_cfg(**overrides):
+    raw = json.loads(json.dumps(SMALL))
+    raw.update(overrides)
+    return config_from_dict(raw)
+
+
+def test_a_short_run_lowers_the_loss():
+    cfg = small_cfg()
+    torch.manual_seed(0)
+    model = create_model(cfg)
+    result = finetune(model, create_task(cfg), TrainConfig(steps=60, batch_size=4, schedule="constant"),
+                      progress=False)
+    first, last = sum(result.losses[:10]) / 10, sum(result.losses[-10:]) / 10
+    assert last < 0.7 * first
+
+
+def test_same_seed_same_weights():
+    cfg = small_cfg()
+    train = TrainConfig(steps=3, batch_size=2)
+    models = []
+    for _ in range(2):
+        torch.manual_seed(1)
+        model = create_model(cfg)
+        finetune(model, create_task(cfg), train, seed=5, progress=False)
+        models.append(model)
+    for a, b in zip(models[0].state_dict().values(), models[1].state_dict().values()):
+        assert torch.equal(a, b)
+
+
+class NaNTask:
+    metric = "delta1"
+
+    def __init__(self, cfg):
+        self.inner = create_task(cfg)
+
+    def dataset(self, split):
+        return self.inner.dataset(split)
+
+    def loss(self, output, target):
+        return output.mean() * math.nan
+
+
+def test_diverging_loss_is_an_error_naming_the_step():
+    cfg = small_cfg()
+    with pytest.raises(TrainingDiverged, match=r"^short: loss became nan at step 0; lower the learning rate$"):
+        finetune(create_model(cfg), NaNTask(cfg), TrainConfig(steps=2, batch_size=2), progress=False, desc="short")
+
+
+def test_lr_schedules():
+    cosine = TrainConfig(steps=100, schedule="cosine", warmup_steps=10)
+    assert lr_factor(0, cosine) == pytest.approx(0.1)
+    assert lr_factor(10, cosine) == pytest.approx(1.0)
+    assert lr_factor(55, cosine) == pytest.approx(0.5)
+    step = TrainConfig(steps=100, schedule="step", step_every=30, step_gamma=0.2)
+    assert lr_factor(29, step) == 1.0 and lr_factor(30, step) == pytest.approx(0.2)
+
+
+def test_evaluate_returns_every_metric():
+    cfg = small_cfg()
+    metrics = create_task(cfg).evaluate(create_model(cfg), "val")
+    assert set(metrics) == {"rmse", "mae", "absrel", "lg10", "delta1", "delta2", "delta3"}
+    assert all(math.isfinite(v) for v in metrics.values())
+
+
+def test_train_then_eval_cli(write_yaml, tmp_path, capsys):
+    path = write_yaml(
+        "name: tiny\ninput_size: [64, 64]\ndevice: cpu\n"
+        "data: {train_samples: 16, val_samples: 4, test_samples: 4}\n"
+        "pretrain: {steps: 3, batch_size: 2}\n"
+    )
+    out = tmp_path / "ref"
+    assert main(["train", path, "--out", str(out)]) == 0
+    assert (out / "model.pt").is_file() and (out / "config.yaml").is_file()
+    summary = json.loads((out / "metrics.json").read_text())
+    assert summary["steps"] == 3 and set(summary["val"]) >= {"delta1", "rmse"}
+    capsys.readouterr()
+    assert main(["eval", path, "--checkpoint", str(out / "model.pt"), "--json"]) == 0
+    metrics = json.loads(capsys.readouterr().out)
+    assert 0.0 <= metrics["delta1"] <= 1.0
+
+
+def test_eval_of_a_missing_checkpoint(write_yaml, capsys):
+    path = write_yaml("input_size: [64, 64]\n")
+    assert main(["eval", path, "--checkpoint", "nope.pt"]) == 2
+    assert capsys.readouterr().err == "netadapt: error: nope.pt: checkpoint not found\n"
+
+
+def test_unknown_task_metric(write_yaml, capsys):
+    path = write_yaml("task: {metric: accuracy}\n")
+    assert main(["profile", path]) == 2
+    assert "task.metric: unknown metric 'accuracy' for task depth (allowed: rmse, mae, absrel, lg10, delta1" in (
+        capsys.readouterr().err)
