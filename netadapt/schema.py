@@ -33,6 +33,8 @@ def describe_type(tp: Any) -> str:
     if optional:
         return f"{describe_type(inner)} or null"
     origin = typing.get_origin(inner)
+    if origin in (Union, types.UnionType):
+        return " or ".join(describe_type(a) for a in typing.get_args(inner) if a is not type(None))
     if origin is Literal:
         return "one of " + ", ".join(str(a) for a in typing.get_args(inner))
     if origin is tuple:
@@ -54,6 +56,15 @@ def _convert(value: Any, tp: Any, path: str) -> Any:
             return None
         raise ConfigError(f"{path}: must be {describe_type(tp)}, got null")
     origin = typing.get_origin(inner)
+    if origin in (Union, types.UnionType):
+        for option in typing.get_args(inner):
+            if option is type(None):
+                continue
+            try:
+                return _convert(value, option, path)
+            except ConfigError:
+                continue
+        raise ConfigError(f"{path}: must be {describe_type(tp)}, got {value!r}")
     if dataclasses.is_dataclass(inner):
         if not isinstance(value, dict):
             raise ConfigError(f"{path}: must be a mapping of keys, got {value!r}")

@@ -49,9 +49,10 @@ def conv_block(in_ch: int, out_ch: int, kernel: int, depthwise: bool, last_act: 
 def unpool2x(x: torch.Tensor) -> torch.Tensor:
     """2x2 zero-insertion unpooling (Laina et al.): each value goes to the top-left of a 2x2 cell of zeros.
 
-    Written as a fixed stride-2 transposed conv with a 1x1 kernel of ones, one group per channel, so it exports
-    to ONNX as one op and counts no MACs (the paper's UpConv/UpProj rows do not count the unpooling).
+    Written as nearest x2 upsampling times a fixed 0/1 mask: channel-wise ops only, so channel coupling sees
+    through it, it exports to ONNX as Resize and Mul, and it counts no MACs (as in the paper's UpConv/UpProj rows).
     """
-    channels = x.shape[1]
-    weight = torch.ones(channels, 1, 1, 1, dtype=x.dtype, device=x.device)
-    return F.conv_transpose2d(x, weight, stride=2, output_padding=1, groups=channels)
+    h, w = x.shape[-2:]
+    mask = torch.zeros(1, 1, 2 * h, 2 * w, dtype=x.dtype, device=x.device)
+    mask[..., ::2, ::2] = 1
+    return F.interpolate(x, scale_factor=2, mode="nearest") * mask
