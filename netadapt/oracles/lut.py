@@ -1,0 +1,347 @@
+"""The latency lookup table (`LatencyTable`) and the `lut` oracle that predicts a network's latency from it.
+
+A table is `NAME.csv` (one row per layer signature: the signature's fields, then median, p10, p90 in ms and the
+number of timed calls) with `NAME.json` beside it (schema version, backend and version, device, threads, input
+size, date, how it was measured or estimated, and the calibration). Signatures between measured grid points
+are interpolated (linearly in channels; bilinearly in input x output channels for a dense conv); a signature
+outside the grid, or of a family the table lacks, is an error naming it and the fix, never 0 ms.
+
+Prediction is `intercept + sum over kinds of scale[kind] * sum of that kind's table times`: the calibration,
+fitted on whole-network measurements, turns isolated kernel times into what the whole network costs.
+"""
+
+from __future__ import annotations
+
+import bisect
+import csv
+import dataclasses
+import io
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Iterable
+
+from torch import nn
+
+from netadapt.errors import ConfigError
+from netadapt.io import write_json_atomic, write_text_atomic
+from netadapt.oracles.registry import register_oracle
+from netadapt.signatures import SIGNATURE_FIELDS, LayerSignature, WidthsTemplate, trace_signatures
+
+__all__ = ["SCHEMA_VERSION", "KINDS", "TableEntry", "Calibration", "TableMeta", "LatencyTable", "LutOracle",
+           "signature_kind", "kind_sums", "table_paths"]
+
+SCHEMA_VERSION = 1
+TIMING_FIELDS = ("median_ms", "p10_ms", "p90_ms", "repeats")
+KINDS = ("conv", "dwconv", "resize", "add")
+
+
+def signature_kind(sig: LayerSignature) -> str:
+    """The calibration kind of a signature: dense conv, depthwise conv, resize or add."""
+    if sig.op == "conv":
+        return "dwconv" if sig.depthwise else "conv"
+    return sig.op
+
+
+@dataclass(frozen=True)
+class TableEntry:
+    """One measured (or estimated) signature."""
+
+    signature: LayerSignature
+    median_ms: float
+    p10_ms: float
+    p90_ms: float
+    repeats: int
+
+
+@dataclass(frozen=True)
+class Calibration:
+    """Whole-network latency = intercept_ms + sum_k scale[k] * (sum of table times of kind k)."""
+
+    intercept_ms: float = 0.0
+    scale: dict[str, float] = field(default_factory=lambda: {k: 1.0 for k in KINDS})
+    fitted_on: int = 0
+    fit_mape: float | None = None
+
+    def apply(self, sums: dict[str, float]) -> float:
+        return self.intercept_ms + sum(self.scale.get(k, 1.0) * v for k, v in sums.items())
+
+
+@dataclass(frozen=True)
+class TableMeta:
+    """What a table was built for and how; `check` compares it with a run config."""
+
+    name: str
+    backend: str
+    backend_version: str
+    device: str
+    threads: int
+    input_size: tuple[int, int]
+    batch: int = 1
+    granularity: int = 8
+    align: int = 16
+    method: str = "measured"
+    how: str = ""
+    date: str = ""
+    machine: str = ""
+    model: str = ""
+    build_seconds: float | None = None
+    measurement: dict[str, Any] = field(default_factory=dict)
+    calibration: Calibration = field(default_factory=Calibration)
+    schema_version: int = SCHEMA_VERSION
+
+    def to_json(self) -> dict:
+        out = dataclasses.asdict(self)
+        out["input_size"] = list(self.input_size)
+        return out
+
+    @classmethod
+    def from_json(cls, raw: dict, source: str) -> "TableMeta":
+        if raw.get("schema_version") != SCHEMA_VERSION:
+            raise ConfigError(f"{source}: schema_version: expected {SCHEMA_VERSION}, found "
+                              f"{raw.get('schema_version')!r}; rebuild the table with netadapt build-lut")
+        known = {f.name for f in dataclasses.fields(cls)}
+        missing = [k for k in ("name", "backend", "backend_version", "device", "threads", "input_size")
+                   if k not in raw]
+        if missing:
+            raise ConfigError(f"{source}: missing metadata keys {missing}; rebuild the table with netadapt build-lut")
+        values = {k: v for k, v in raw.items() if k in known}
+        values["input_size"] = tuple(int(v) for v in raw["input_size"])
+        values["calibration"] = Calibration(**raw.get("calibration") or {})
+        return cls(**values)
+
+
+def table_paths(path: str | Path) -> tuple[Path, Path]:
+    """(NAME.csv, NAME.json) for a table given as either file or as the bare NAME."""
+    path = Path(path)
+    base = path.with_suffix("") if path.suffix in (".csv", ".json") else path
+    return base.with_name(base.name + ".csv"), base.with_name(base.name + ".json")
+
+
+def kind_sums(times: Iterable[tuple[LayerSignature, float]]) -> dict[str, float]:
+    sums = {k: 0.0 for k in KINDS}
+    for sig, ms in times:
+        sums[signature_kind(sig)] += ms
+    return sums
+
+
+class _FamilyGrid:
+    """The measured points of one signature family: a dense (in x out) grid, or a line for cin == cout kinds.
+
+    Interpolation stays within a residue class of `align` where the class has points on both sides: ONNX Runtime
+    pads channels to its vector block (16 floats with AVX-512), so 56 channels cost what 64 do, and a line
+    through 48 and 64 would miss that step.
+    """
+
+    def __init__(self, entries: list[TableEntry], align: int):
+        sig = entries[0].signature
+        self.line = sig.op != "conv" or sig.depthwise
+        self.align = align
+        self.values: dict[tuple[int, int], float] = {}
+        for e in entries:
+            self.values[(e.signature.in_channels, e.signature.out_channels)] = e.median_ms
+        self.cins = sorted({k[0] for k in self.values})
+        self.couts = sorted({k[1] for k in self.values})
+
+    def _bracket(self, axis: list[int], value: int) -> tuple[int, int, float] | None:
+        if value < axis[0] or value > axis[-1]:
+            return None
+        i = bisect.bisect_left(axis, value)
+        if axis[i] == value:
+            return value, value, 0.0
+        same = [a for a in axis if a % self.align == value % self.align]
+        if len(same) >= 2 and same[0] <= value <= same[-1]:
+            axis = same
+            i = bisect.bisect_left(axis, value)
+        lo, hi = axis[i - 1], axis[i]
+        return lo, hi, (value - lo) / (hi - lo)
+
+    def lookup(self, cin: int, cout: int) -> float | None:
+        if self.line:
+            if cin != cout:
+                return None
+            b = self._bracket(self.cins, cin)
+            if b is None:
+                return None
+            lo, hi, t = b
+            return (1 - t) * self.values[(lo, lo)] + t * self.values[(hi, hi)]
+        bi, bo = self._bracket(self.cins, cin), self._bracket(self.couts, cout)
+        if bi is None or bo is None:
+            return None
+        (i0, i1, ti), (o0, o1, to) = bi, bo
+        corners = [self.values.get(k) for k in ((i0, o0), (i0, o1), (i1, o0), (i1, o1))]
+        if any(c is None for c in corners):
+            return None
+        v00, v01, v10, v11 = corners
+        return (1 - ti) * ((1 - to) * v00 + to * v01) + ti * ((1 - to) * v10 + to * v11)
+
+
+class LatencyTable:
+    """Per-signature latencies with metadata; predicts a network's latency from its signatures."""
+
+    def __init__(self, meta: TableMeta, entries: Iterable[TableEntry], source: str = "<memory>"):
+        self.meta = meta
+        self.source = source
+        self.entries: dict[LayerSignature, TableEntry] = {e.signature: e for e in entries}
+        families: dict[tuple, list[TableEntry]] = {}
+        for e in self.entries.values():
+            families.setdefault(e.signature.family(), []).append(e)
+        self._grids = {key: _FamilyGrid(group, meta.align) for key, group in families.items()}
+        self._cache: dict[LayerSignature, float] = {}
+
+    def __len__(self) -> int:
+        return len(self.entries)
+
+    # ---- reading and writing -------------------------------------------------------------------------------
+    def write(self, path: str | Path) -> tuple[Path, Path]:
+        """Write NAME.csv and NAME.json atomically."""
+        csv_path, json_path = table_paths(path)
+        buffer = io.StringIO()
+        writer = csv.writer(buffer, lineterminator="\n")
+        writer.writerow(SIGNATURE_FIELDS + TIMING_FIELDS)
+        for e in sorted(self.entries.values(), key=lambda e: tuple(str(v).zfill(8) for v in e.signature.family())
+                        + (e.signature.in_channels, e.signature.out_channels)):
+            s = e.signature
+            writer.writerow([getattr(s, f) for f in SIGNATURE_FIELDS]
+                            + [f"{e.median_ms:.6f}", f"{e.p10_ms:.6f}", f"{e.p90_ms:.6f}", e.repeats])
+        write_text_atomic(csv_path, buffer.getvalue())
+        meta = dataclasses.replace(self.meta, name=csv_path.stem)
+        write_json_atomic(json_path, {**meta.to_json(), "csv": csv_path.name})
+        return csv_path, json_path
+
+    @classmethod
+    def read(cls, path: str | Path) -> "LatencyTable":
+        csv_path, json_path = table_paths(path)
+        for p in (csv_path, json_path):
+            if not p.is_file():
+                raise ConfigError(f"resource.table: {p} not found; build it with netadapt build-lut CONFIG "
+                                  f"--out {csv_path}")
+        try:
+            raw = json.loads(json_path.read_text(encoding="utf-8"))
+        except json.JSONDecodeError as err:
+            raise ConfigError(f"{json_path}: malformed JSON ({err})") from None
+        meta = TableMeta.from_json(raw, str(json_path))
+        entries = []
+        with open(csv_path, newline="", encoding="utf-8") as fh:
+            reader = csv.DictReader(fh)
+            wanted = set(SIGNATURE_FIELDS + TIMING_FIELDS)
+            if reader.fieldnames is None or not wanted <= set(reader.fieldnames):
+                raise ConfigError(f"{csv_path}: expected columns {list(SIGNATURE_FIELDS + TIMING_FIELDS)}, found "
+                                  f"{reader.fieldnames}")
+            for line, row in enumerate(reader, start=2):
+                try:
+                    entries.append(TableEntry(LayerSignature.from_row(row), float(row["median_ms"]),
+                                              float(row["p10_ms"]), float(row["p90_ms"]), int(row["repeats"])))
+                except (TypeError, ValueError) as err:
+                    raise ConfigError(f"{csv_path}:{line}: malformed row ({err})") from None
+        return cls(meta, entries, source=str(csv_path))
+
+    # ---- checking --------------------------------------------------------------------------------------------
+    def check(self, *, backend: str | None = None, device: str | None = None, threads: int | None = None,
+              input_size: tuple[int, int] | None = None) -> None:
+        """Raise ConfigError when the table was built for another backend, device, thread count or input size."""
+        wanted = {"backend": backend, "device": device, "threads": threads,
+                  "input_size": tuple(input_size) if input_size is not None else None}
+        for key, value in wanted.items():
+            found = getattr(self.meta, key)
+            if value is not None and found != value:
+                config_key = "input_size" if key == "input_size" else f"resource.{key}"
+                raise ConfigError(f"{self.source}: table built for {key}={_show(found)}, but {config_key} is "
+                                  f"{_show(value)}; rebuild with netadapt build-lut CONFIG (or set "
+                                  f"{config_key}={_show(found)})")
+
+    # ---- prediction ------------------------------------------------------------------------------------------
+    def layer_ms(self, sig: LayerSignature) -> float:
+        """The table time of one signature (interpolated between grid points); an error when it is outside."""
+        cached = self._cache.get(sig)
+        if cached is not None:
+            return cached
+        entry = self.entries.get(sig)
+        if entry is not None:
+            value = entry.median_ms
+        else:
+            grid = self._grids.get(sig.family())
+            value = grid.lookup(sig.in_channels, sig.out_channels) if grid is not None else None
+            if value is None:
+                raise ConfigError(self._missing_message(sig, grid))
+        self._cache[sig] = value
+        return value
+
+    def _missing_message(self, sig: LayerSignature, grid: _FamilyGrid | None) -> str:
+        if grid is None:
+            reason = "no signature of this family (op, kernel, stride, groups, input size, batch, fused ops)"
+        else:
+            reason = (f"channels outside the measured grid (in {grid.cins[0]}..{grid.cins[-1]}, "
+                      f"out {grid.couts[0]}..{grid.couts[-1]})")
+        return (f"{self.source}: no latency for {sig.label()}: {reason}; rebuild the table for this model "
+                f"with netadapt build-lut CONFIG")
+
+    def raw_sum(self, signatures: Iterable[LayerSignature], kinds: Iterable[str] = KINDS) -> float:
+        """The naive prediction: the sum of the table times of the signatures of the given kinds."""
+        chosen = set(kinds)
+        return sum(self.layer_ms(s) for s in signatures if signature_kind(s) in chosen)
+
+    def predict(self, signatures: Iterable[LayerSignature], calibrated: bool = True) -> float:
+        """Predicted whole-network latency in ms."""
+        sums = kind_sums((s, self.layer_ms(s)) for s in signatures)
+        return self.meta.calibration.apply(sums) if calibrated else sum(sums.values())
+
+    def breakdown(self, signatures: Iterable[LayerSignature]) -> dict[str, float]:
+        """Calibrated time per signature (the intercept left out), keyed by position and label."""
+        scale = self.meta.calibration.scale
+        return {f"{i:03d} {s.label()}": scale.get(signature_kind(s), 1.0) * self.layer_ms(s)
+                for i, s in enumerate(signatures)}
+
+    def with_calibration(self, calibration: Calibration) -> "LatencyTable":
+        meta = dataclasses.replace(self.meta, calibration=calibration)
+        return LatencyTable(meta, self.entries.values(), self.source)
+
+
+def _show(value: Any) -> str:
+    return str(list(value)) if isinstance(value, tuple) else str(value)
+
+
+@dataclass
+class LutOracle:
+    """Latency predicted from a table (`name="lut"`, unit ms). Fast path: `predict_widths` / `predict_signatures`."""
+
+    table: LatencyTable
+    input_size: tuple[int, int]
+    template: WidthsTemplate | None = None
+    name: str = "lut"
+    unit: str = "ms"
+
+    def resource(self, model: nn.Module) -> float:
+        return self.table.predict(trace_signatures(model, self.input_size))
+
+    def breakdown(self, model: nn.Module) -> dict[str, float]:
+        return self.table.breakdown(trace_signatures(model, self.input_size))
+
+    def predict_signatures(self, signatures: Iterable[LayerSignature]) -> float:
+        return self.table.predict(signatures)
+
+    def predict_widths(self, widths: tuple[int, ...] | list[int]) -> float:
+        """Latency of the configured model rebuilt with `widths`: no model, no tracing (microseconds)."""
+        if self.template is None:
+            raise ConfigError("lut oracle: no widths template for this model (its builder takes no widths); "
+                              "use predict_signatures or resource(model)")
+        return self.table.predict(self.template.signatures_for(widths))
+
+
+def load_table_for(cfg: Any) -> LatencyTable:
+    """The table `resource.table` names, checked against the config's backend, device, threads, input size."""
+    if not cfg.resource.table:
+        raise ConfigError("resource.table: required with resource.oracle=lut (a latency_tables/NAME.csv); build "
+                          "one with netadapt build-lut CONFIG")
+    table = LatencyTable.read(cfg.resource.table)
+    table.check(backend=cfg.resource.backend, device=cfg.resource.device, threads=cfg.resource.threads,
+                input_size=tuple(cfg.input_size))
+    return table
+
+
+@register_oracle("lut")
+def _lut(cfg) -> LutOracle:
+    from netadapt.build_lut import model_template
+
+    table = load_table_for(cfg)
+    return LutOracle(table, tuple(cfg.input_size), template=model_template(cfg))

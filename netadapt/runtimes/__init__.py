@@ -1,0 +1,1 @@
+"""Runtimes a latency is measured under: ONNX Runtime (the deployment default) and torch eager."""

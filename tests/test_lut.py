@@ -1,0 +1,197 @@
+"""Latency tables: lookup and interpolation on small tables written here, metadata checks, calibration."""
+
+import dataclasses
+import json
+
+import pytest
+
+from netadapt.build_lut import (axis_points, couple_widths, enumerate_signatures, fit_calibration, model_template,
+                                random_widths, reference_widths)
+from netadapt.config import config_from_dict
+from netadapt.errors import ConfigError
+from netadapt.models import create_model
+from netadapt.oracles.lut import Calibration, LatencyTable, LutOracle, TableEntry, TableMeta
+from netadapt.signatures import LayerSignature, trace_signatures
+
+TINY_WIDTHS = [8, 16, 16, 24, 16, 16, 16, 16, 16, 16, 16, 16, 32, 32, 16, 16, 24, 16, 8]
+
+
+def tiny_config(**resource):
+    return config_from_dict({"name": "tiny", "input_size": [64, 64], "resource": resource,
+                             "model": {"name": "fastdepth", "widths": TINY_WIDTHS}})
+
+
+def meta(**changes):
+    base = TableMeta(name="t", backend="onnxruntime", backend_version="1.0", device="cpu", threads=2,
+                     input_size=(64, 64))
+    return dataclasses.replace(base, **changes)
+
+
+def pw(cin, cout):
+    return LayerSignature("conv", cin, cout, 1, 1, 1, 14, 14, 1, "bn+relu")
+
+
+def dw(c):
+    return LayerSignature("conv", c, c, 3, 1, c, 14, 14, 1, "bn+relu6")
+
+
+def entry(sig, ms):
+    return TableEntry(sig, ms, ms * 0.9, ms * 1.1, 10)
+
+
+def test_exact_entry_is_returned_as_measured():
+    table = LatencyTable(meta(), [entry(pw(16, 16), 0.25)])
+    assert table.layer_ms(pw(16, 16)) == 0.25
+
+
+def test_line_family_interpolates_linearly_between_neighbours():
+    table = LatencyTable(meta(), [entry(dw(16), 1.0), entry(dw(48), 3.0)])
+    assert table.layer_ms(dw(32)) == pytest.approx(2.0)
+
+
+def test_dense_conv_interpolates_bilinearly_in_channels():
+    points = {(16, 16): 1.0, (16, 48): 3.0, (48, 16): 2.0, (48, 48): 6.0}
+    table = LatencyTable(meta(), [entry(pw(i, o), v) for (i, o), v in points.items()])
+    expected = 0.25 * (1.0 + 3.0 + 2.0 + 6.0)
+    assert table.layer_ms(pw(32, 32)) == pytest.approx(expected)
+
+
+def test_interpolation_stays_in_the_channel_residue_class():
+    # 56 channels cost what 64 do on a 16-wide vector block; the 40/56 line must be used, not 48/64
+    values = {16: 1.0, 32: 2.0, 48: 3.0, 64: 4.0, 8: 1.0, 24: 2.0, 40: 3.0, 56: 4.0}
+    table = LatencyTable(meta(align=16), [entry(dw(c), v) for c, v in values.items()])
+    grid_only_aligned = LatencyTable(meta(align=16), [entry(dw(c), v) for c, v in values.items() if c % 16 == 0])
+    assert table.layer_ms(dw(56)) == 4.0
+    assert grid_only_aligned.layer_ms(dw(56)) == pytest.approx(3.5)
+
+
+def test_signature_outside_the_grid_is_an_error_naming_it_and_the_fix():
+    table = LatencyTable(meta(), [entry(dw(16), 1.0), entry(dw(48), 3.0)], source="lt.csv")
+    with pytest.raises(ConfigError, match=r"conv\+bn\+relu6 64->64 k3 s1 dw @14x14.*build-lut"):
+        table.layer_ms(dw(64))
+
+
+def test_signature_of_an_unknown_family_is_an_error_not_zero():
+    table = LatencyTable(meta(), [entry(dw(16), 1.0)])
+    other = LayerSignature("conv", 16, 16, 5, 1, 16, 14, 14, 1, "bn+relu")
+    with pytest.raises(ConfigError, match="no signature of this family"):
+        table.predict([other])
+
+
+def test_write_read_round_trip_keeps_entries_and_metadata(tmp_path):
+    calibration = Calibration(0.5, {"conv": 0.8, "dwconv": 0.7, "resize": 0.6, "add": 0.6}, 12, 0.02)
+    table = LatencyTable(meta(calibration=calibration), [entry(pw(16, 16), 0.25), entry(dw(16), 0.125)])
+    csv_path, json_path = table.write(tmp_path / "t.csv")
+    back = LatencyTable.read(csv_path)
+    assert back.entries == table.entries
+    assert back.meta.calibration == calibration
+    assert json.loads(json_path.read_text())["schema_version"] == 1
+    assert csv_path.read_text().splitlines()[0].startswith("op,in_channels,out_channels,kernel,stride,groups")
+
+
+def test_calibration_is_applied_per_kind_plus_intercept():
+    calibration = Calibration(0.5, {"conv": 0.5, "dwconv": 2.0, "resize": 1.0, "add": 1.0})
+    table = LatencyTable(meta(calibration=calibration), [entry(pw(16, 16), 1.0), entry(dw(16), 1.0)])
+    assert table.predict([pw(16, 16), dw(16)]) == pytest.approx(0.5 + 0.5 + 2.0)
+    assert table.predict([pw(16, 16), dw(16)], calibrated=False) == pytest.approx(2.0)
+
+
+@pytest.mark.parametrize("key, value, found", [("threads", 4, "2"), ("backend", "torch", "onnxruntime"),
+                                                ("input_size", (128, 128), "[64, 64]"), ("device", "cuda", "cpu")])
+def test_metadata_mismatch_is_an_error_naming_key_expected_and_found(key, value, found):
+    table = LatencyTable(meta(), [entry(dw(16), 1.0)], source="lt.csv")
+    with pytest.raises(ConfigError) as err:
+        table.check(**{key: value})
+    assert "lt.csv" in str(err.value) and key in str(err.value) and found in str(err.value)
+    assert "build-lut" in str(err.value)
+
+
+def test_schema_version_mismatch_is_an_error(tmp_path):
+    csv_path, json_path = LatencyTable(meta(), [entry(dw(16), 1.0)]).write(tmp_path / "t.csv")
+    raw = json.loads(json_path.read_text())
+    raw["schema_version"] = 99
+    json_path.write_text(json.dumps(raw))
+    with pytest.raises(ConfigError, match="schema_version"):
+        LatencyTable.read(csv_path)
+
+
+def test_missing_table_file_is_an_error_with_the_build_command(tmp_path):
+    with pytest.raises(ConfigError, match="build-lut"):
+        LatencyTable.read(tmp_path / "nope.csv")
+
+
+def test_lut_oracle_refuses_a_table_built_for_another_thread_count(tmp_path):
+    LatencyTable(meta(threads=4), [entry(dw(16), 1.0)]).write(tmp_path / "t.csv")
+    from netadapt.oracles import create_oracle
+
+    cfg = tiny_config(oracle="lut", table=str(tmp_path / "t.csv"), threads=2)
+    with pytest.raises(ConfigError, match="threads=4.*resource.threads is 2"):
+        create_oracle(cfg)
+
+
+def test_widths_template_gives_the_signatures_of_the_rebuilt_model():
+    cfg = tiny_config()
+    template = model_template(cfg)
+    widths = [8, 8, 16, 8, 16, 8, 16, 8, 8, 16, 8, 16, 24, 16, 8, 8, 8, 8, 8]
+    widths = tuple(couple_widths(cfg)(widths))
+    rebuilt = create_model(dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, widths=widths)))
+    assert template.signatures_for(widths) == trace_signatures(rebuilt, (64, 64))
+
+
+def test_tracing_refuses_an_op_without_a_signature():
+    from torch import nn
+
+    from netadapt.errors import ModelError
+
+    model = nn.Sequential(nn.Conv2d(3, 8, 3, padding=1), nn.Sigmoid())
+    with pytest.raises(ModelError, match="Sigmoid.*no latency-table signature"):
+        trace_signatures(model, (32, 32))
+
+
+def test_axis_points_cover_both_ends_and_both_residue_classes():
+    points = axis_points(1024, 8, 6)
+    assert points[0] == 8 and points[-1] == 1024
+    assert {p % 16 for p in points} == {0, 8}
+    assert axis_points(64, 8, 6) == [8, 16, 24, 32, 40, 48, 56, 64]
+
+
+def test_enumerated_grid_predicts_every_reachable_pruned_shape():
+    import numpy as np
+
+    cfg = tiny_config()
+    template = model_template(cfg)
+    sigs = enumerate_signatures(template, reference_widths(cfg), granularity=8, grid_points=2)
+    table = LatencyTable(meta(), [entry(s, 0.01 * (1 + s.in_channels + s.out_channels)) for s in sigs])
+    oracle = LutOracle(table, (64, 64), template)
+    rng = np.random.default_rng(0)
+    for _ in range(20):
+        assert oracle.predict_widths(random_widths(cfg, rng, 8, low=0.1)) > 0
+
+
+def test_lut_oracle_fast_path_matches_tracing_the_model():
+    cfg = tiny_config()
+    template = model_template(cfg)
+    sigs = enumerate_signatures(template, reference_widths(cfg), granularity=8, grid_points=3)
+    table = LatencyTable(meta(), [entry(s, 0.001 * s.in_channels * s.out_channels + 0.01) for s in sigs])
+    oracle = LutOracle(table, (64, 64), template)
+    model = create_model(cfg)
+    assert oracle.predict_widths(reference_widths(cfg)) == pytest.approx(oracle.resource(model))
+
+
+def test_fit_calibration_recovers_known_scales():
+    import numpy as np
+
+    table = LatencyTable(meta(), [entry(pw(16, 16), 1.0), entry(dw(16), 1.0),
+                                  entry(LayerSignature("add", 16, 16, height=14, width=14), 1.0)])
+    rng = np.random.default_rng(0)
+    networks = []
+    for _ in range(12):
+        n_pw, n_dw, n_add = rng.integers(1, 6, size=3)
+        sigs = [pw(16, 16)] * n_pw + [dw(16)] * n_dw + [LayerSignature("add", 16, 16, height=14, width=14)] * n_add
+        networks.append((sigs, 0.3 + 0.6 * n_pw + 1.5 * n_dw + 0.8 * n_add))
+    calibration = fit_calibration(table, networks)
+    assert calibration.intercept_ms == pytest.approx(0.3)
+    assert calibration.scale["conv"] == pytest.approx(0.6)
+    assert calibration.scale["dwconv"] == pytest.approx(1.5)
+    assert calibration.scale["add"] == pytest.approx(0.8)
+    assert calibration.fit_mape == pytest.approx(0.0, abs=1e-9)
