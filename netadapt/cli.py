@@ -60,6 +60,67 @@ def _cmd_eval(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_build_lut(args: argparse.Namespace) -> int:
+    from netadapt.build_lut import BuildOptions, build_table, import_measurements, write_bundle
+    from netadapt.config import load_config
+
+    cfg = load_config(args.config, args.overrides)
+    opts = BuildOptions.from_config(cfg, backend=args.backend, device=args.device, threads=args.threads)
+    log = (lambda msg: None) if args.json else (lambda msg: print(msg, file=sys.stderr, flush=True))
+    if args.bundle:
+        folder = write_bundle(cfg, opts, args.bundle)
+        print(f"wrote bundle {folder}: run 'python3 measure.py --threads {opts.threads}' there, then "
+              f"'netadapt build-lut {args.config} --import measured.csv'")
+        return 0
+    if args.import_csv:
+        table, report = import_measurements(cfg, args.import_csv, args.out, opts)
+    else:
+        table, report = build_table(cfg, opts, args.out, progress=log)
+    log(f"table {report.table_path}: {report.signatures} signatures ({report.measured} measured, "
+        f"{report.reused} reused), calibrated on {report.networks} networks "
+        f"(fit MAPE {report.calibration.fit_mape or 0:.1%}) in {report.seconds:.0f} s")
+    if not args.validate:
+        if args.json:
+            print(json.dumps({"table": report.table_path, "signatures": report.signatures,
+                              "measured": report.measured, "seconds": round(report.seconds, 1)}))
+        return 0
+    from netadapt.fidelity import format_fidelity, validate_table
+
+    result = validate_table(cfg, table, args.validate, opts, progress=log)
+    if args.json:
+        print(json.dumps(result.summary()))
+    else:
+        print(format_fidelity(result))
+    return 0
+
+
+def _cmd_run(args: argparse.Namespace) -> int:
+    from netadapt.config import load_config
+    from netadapt.run import format_summary, run_experiment
+
+    cfg = load_config(args.config, args.overrides)
+    out = args.out or f"runs/{cfg.name}"
+    result = run_experiment(cfg, out, resume=args.resume, force=args.force)
+    print(format_summary(result.summary, out))
+    return 0
+
+
+def _cmd_plot(args: argparse.Namespace) -> int:
+    from netadapt.plots import plot_run
+
+    for path in plot_run(args.run_dir, args.what, args.out):
+        print(path)
+    return 0
+
+
+def _cmd_export(args: argparse.Namespace) -> int:
+    from netadapt.export import export_checkpoint
+
+    path = export_checkpoint(args.checkpoint, args.onnx)
+    print(path)
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="netadapt", description="Hardware-aware NetAdapt channel pruning.")
     parser.add_argument("--version", action="version", version=f"netadapt {__version__}")
@@ -72,6 +133,23 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--oracle", default=None, help="resource oracle to report (default: resource.oracle)")
     p.add_argument("--json", action="store_true", help="print one JSON object instead of a table")
     p.set_defaults(func=_cmd_profile)
+
+    p = sub.add_parser("build-lut", help="measure a latency lookup table for the configured model and runtime")
+    p.add_argument("config", help="experiment YAML file")
+    _add_set(p)
+    p.add_argument("--backend", choices=["onnxruntime", "torch"], default=None,
+                   help="runtime to time under (default: resource.backend)")
+    p.add_argument("--device", choices=["cpu", "cuda"], default=None, help="default: resource.device")
+    p.add_argument("--threads", type=int, default=None, help="intra-op threads (default: resource.threads)")
+    p.add_argument("--out", default=None, help="table path latency_tables/NAME.csv (NAME.json is written beside)")
+    p.add_argument("--validate", type=int, default=0, metavar="N",
+                   help="then draw N random pruned shapes, measure and predict each, report fidelity")
+    p.add_argument("--json", action="store_true", help="print one JSON object (the fidelity summary with --validate)")
+    p.add_argument("--bundle", default=None, metavar="DIR",
+                   help="write a measuring bundle (ONNX blocks + a script needing only onnxruntime and numpy)")
+    p.add_argument("--import", dest="import_csv", default=None, metavar="CSV",
+                   help="build the table from the CSV a bundle's measure.py wrote")
+    p.set_defaults(func=_cmd_build_lut)
 
     p = sub.add_parser("train", help="train the configured network with the pretrain settings")
     p.add_argument("config", help="experiment YAML file")

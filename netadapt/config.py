@@ -69,6 +69,8 @@ class ResourceConfig:
     device: Literal["cpu", "cuda"] = "cpu"
     threads: int = field(default=2, metadata={"min": 1})
     budget: float = field(default=0.5, metadata={"min": 0, "min_exclusive": True})
+    warmup: int = field(default=10, metadata={"min": 0})
+    repeats: int = field(default=60, metadata={"min": 1})
 
 
 @dataclass(frozen=True)
