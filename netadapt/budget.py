@@ -10,7 +10,8 @@ from netadapt.errors import ConfigError
 __all__ = ["Budget", "parse_budget"]
 
 _PREFIXES = {"": 1.0, "k": 1e3, "M": 1e6, "G": 1e9}
-_ABSOLUTE = re.compile(r"^\s*([0-9]*\.?[0-9]+(?:[eE][-+]?[0-9]+)?)\s*([kMG]?)\s*([A-Za-z]+)\s*$")
+_ABSOLUTE = re.compile(r"^\s*([0-9]*\.?[0-9]+(?:[eE][-+]?[0-9]+)?)\s*([A-Za-z]+)\s*$")
+UNITS = ("ms", "MACs", "weights")
 
 
 @dataclass(frozen=True)
@@ -46,10 +47,15 @@ def parse_budget(value: float | int | str) -> Budget:
     if not match:
         raise ConfigError(f"resource.budget: cannot read {value!r}; use a fraction such as 0.5 or an amount with "
                           f"its unit such as '5 ms' or '0.37 GMACs'")
-    number, prefix, unit = match.groups()
-    if unit in ("ms", "s") and prefix:
-        raise ConfigError(f"resource.budget: write latency budgets in ms, got {value!r}")
-    amount = float(number) * _PREFIXES[prefix] * (1000.0 if unit == "s" else 1.0)
+    number, token = match.groups()
+    if token in UNITS:
+        prefix, unit = "", token
+    elif token[0] in _PREFIXES and token[1:] in UNITS and token[1:] != "ms":
+        prefix, unit = token[0], token[1:]
+    else:
+        raise ConfigError(f"resource.budget: unknown unit {token!r} in {value!r} (units: ms, MACs, weights, "
+                          f"with k, M or G before MACs and weights)")
+    amount = float(number) * _PREFIXES[prefix]
     if amount <= 0:
         raise ConfigError(f"resource.budget: must be positive, got {value!r}")
-    return Budget(amount=amount, unit="ms" if unit == "s" else unit)
+    return Budget(amount=amount, unit=unit)

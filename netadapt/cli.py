@@ -127,6 +127,25 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--debug", action="store_true", help="show the full traceback on errors")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
 
+    p = sub.add_parser("run", help="prune the configured network with NetAdapt")
+    p.add_argument("config", help="experiment YAML file")
+    p.add_argument("--out", default=None, help="run directory (default: runs/NAME)")
+    p.add_argument("--resume", action="store_true", help="continue the run in --out from where it stopped")
+    p.add_argument("--force", action="store_true", help="start over in an existing run directory")
+    _add_set(p)
+    p.set_defaults(func=_cmd_run)
+
+    p = sub.add_parser("plot", help="draw a run's channel profile and trajectory")
+    p.add_argument("run_dir", help="run directory")
+    p.add_argument("--what", default="all", choices=["channels", "trajectory", "all"])
+    p.add_argument("--out", default=None, help="output PNG (with --what channels or trajectory)")
+    p.set_defaults(func=_cmd_plot)
+
+    p = sub.add_parser("export", help="write a checkpoint as an ONNX model")
+    p.add_argument("checkpoint", help="checkpoint file (final.pt, ...)")
+    p.add_argument("--onnx", required=True, help="output .onnx path")
+    p.set_defaults(func=_cmd_export)
+
     p = sub.add_parser("profile", help="per-layer weights and MACs of the configured model, and its resource")
     p.add_argument("config", help="experiment YAML file")
     _add_set(p)

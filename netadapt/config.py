@@ -23,6 +23,7 @@ __all__ = [
     "ResourceConfig",
     "TaskConfig",
     "TrainConfig",
+    "NetAdaptConfig",
     "RunConfig",
     "load_config",
     "config_from_dict",
@@ -68,9 +69,14 @@ class ResourceConfig:
     backend: Literal["onnxruntime", "torch"] = "onnxruntime"
     device: Literal["cpu", "cuda"] = "cpu"
     threads: int = field(default=2, metadata={"min": 1})
-    budget: float = field(default=0.5, metadata={"min": 0, "min_exclusive": True})
+    budget: float | str = 0.5
     warmup: int = field(default=10, metadata={"min": 0})
     repeats: int = field(default=60, metadata={"min": 1})
+
+    def __post_init__(self):
+        from netadapt.budget import parse_budget
+
+        parse_budget(self.budget)  # raises ConfigError naming resource.budget
 
 
 @dataclass(frozen=True)
@@ -99,6 +105,24 @@ class TrainConfig:
 
 
 @dataclass(frozen=True)
+class NetAdaptConfig:
+    """`netadapt:` the schedule, the width search, the selection rule and the two fine-tunes."""
+
+    granularity: int = field(default=8, metadata={"min": 1})
+    min_channels: int = field(default=8, metadata={"min": 1})
+    initial_reduction: float = field(default=0.025, metadata={"min": 0, "min_exclusive": True, "max": 1})
+    decay: float = field(default=0.96, metadata={"min": 0, "min_exclusive": True, "max": 1})
+    max_iterations: int = field(default=60, metadata={"min": 1})
+    selection: Literal["accuracy", "accuracy_per_resource"] = "accuracy"
+    top_k: int | None = field(default=None, metadata={"min": 1})
+    bn_batches: int = field(default=8, metadata={"min": 1})
+    short_term: TrainConfig = field(default_factory=lambda: TrainConfig(steps=100, schedule="constant",
+                                                                        lr=0.001))
+    long_term: TrainConfig = field(default_factory=lambda: TrainConfig(steps=2000))
+    uniform_baseline: tuple[float, ...] = field(default=(), metadata={"min": 0, "min_exclusive": True, "max": 1})
+
+
+@dataclass(frozen=True)
 class RunConfig:
     """The whole run: one experiments/*.yaml file after overrides."""
 
@@ -111,6 +135,7 @@ class RunConfig:
     resource: ResourceConfig = field(default_factory=ResourceConfig)
     task: TaskConfig = field(default_factory=TaskConfig)
     pretrain: TrainConfig = field(default_factory=TrainConfig)
+    netadapt: NetAdaptConfig = field(default_factory=NetAdaptConfig)
 
 
 _MODEL_COMMON_KEYS = ("name", "widths", "checkpoint")

@@ -33,7 +33,8 @@ def train_reference(cfg: RunConfig, out_dir: str | Path, progress: bool = True) 
     summary = {"steps": result.steps, "seconds": round(result.seconds, 2),
                "images_per_s": round(result.images_per_s, 2), "final_loss": result.final_loss,
                "val": metrics}
-    save_checkpoint(out_dir / "model.pt", model, cfg.model, extra={"val": metrics, "steps": result.steps})
+    save_checkpoint(out_dir / "model.pt", model, cfg.model, extra={"val": metrics, "steps": result.steps,
+                                                                   "input_size": list(cfg.input_size)})
     write_json_atomic(out_dir / "metrics.json", summary)
     return summary
 

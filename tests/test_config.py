@@ -37,16 +37,24 @@ def test_experiments_load(repo_root):
      "model.encodr: unknown key (allowed under model for fastdepth: name, widths, checkpoint, encoder, decoder, "
      "depthwise, skip)"),
     ("sed: 1\n", "sed: unknown key (allowed under the top level: name, seed, device, input_size, model, data, "
-                 "resource)"),
+                 "resource, task, pretrain, netadapt)"),
     ("resource:\n  budgett: 0.5\n",
-     "resource.budgett: unknown key (allowed under resource: oracle, table, backend, device, threads, budget)"),
+     "resource.budgett: unknown key (allowed under resource: oracle, table, backend, device, threads, budget, "
+     "warmup, repeats)"),
     ("seed: one\n", "seed: must be an integer, got 'one'"),
     ("model:\n  depthwise: 1\n", "model.depthwise: must be true or false, got 1"),
     ("input_size: [224]\n", "input_size: must be a list of 2 values (an integer, an integer), got 1 values"),
     ("input_size: [224, 16]\n", "input_size[1]: must be at least 32, got 16"),
-    ("resource:\n  budget: 0\n", "resource.budget: must be greater than 0, got 0.0"),
+    ("resource:\n  budget: 0\n", "resource.budget: 0.0 is not a fraction in (0, 1]; a budget above 1 would grow the "
+                                 "network. For an absolute budget give the unit, e.g. '5 ms' or '0.37 GMACs'"),
+    ("resource:\n  budget: 1.5\n", "resource.budget: 1.5 is not a fraction in (0, 1]; a budget above 1 would grow "
+                                   "the network. For an absolute budget give the unit, e.g. '5 ms' or '0.37 GMACs'"),
+    ("netadapt:\n  granularity: 0\n", "netadapt.granularity: must be at least 1, got 0"),
+    ("netadapt:\n  short_term:\n    stepz: 3\n",
+     "netadapt.short_term.stepz: unknown key (allowed under netadapt.short_term: steps, batch_size, lr, momentum, "
+     "weight_decay, schedule, step_every, step_gamma, warmup_steps, channels_last, max_grad_norm)"),
     ("resource:\n  threads: 0\n", "resource.threads: must be at least 1, got 0"),
-    ("resource:\n  oracle: flops\n", "resource.oracle: unknown oracle 'flops' (registered: macs, params)"),
+    ("resource:\n  oracle: flops\n", "resource.oracle: unknown oracle 'flops' (registered: latency, lut, macs, params)"),
     ("data:\n  name: nyu\n", "data.root: required with data.name=nyu (the folder holding train/ and val/)"),
     ("data: 3\n", "data: must be a mapping of keys, got 3"),
 ])

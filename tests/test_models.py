@@ -93,7 +93,7 @@ def test_widths_build_the_pruned_shape():
     assert list(net.widths) == PAPER_PRUNED
     assert net.encoder[9].out_conv.out_channels == 288
     assert net.decoder["2"].out_conv.out_channels == 256
-    assert net.decoder["6"].conv.in_channels == 16
+    assert net.decoder["6"].in_channels == 16
 
 
 def test_concat_widens_the_next_decoder_block_input():

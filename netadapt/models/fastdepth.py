@@ -15,7 +15,6 @@ from torch import nn
 
 from netadapt.errors import ConfigError
 from netadapt.models.decoders import DECODER_BLOCKS, DECODER_WIDTHS
-from netadapt.models.layers import ConvBNAct
 from netadapt.models.mobilenet import MOBILENET_WIDTHS, MobileNetEncoder
 from netadapt.models.registry import register_model
 from netadapt.models.resnet import ResNetEncoder
@@ -91,7 +90,9 @@ class FastDepth(nn.Module):
             in_ch = out_ch
             if options.skip == "concat" and i in self._skip_into:
                 in_ch += self.encoder[self._skip_into[i]].out_conv.out_channels
-        blocks["6"] = ConvBNAct(in_ch, 1, 1)
+        # The output layer is a plain 1x1 conv with bias: a BN + ReLU there (as in the authors' code) can leave a
+        # freshly initialised or pruned network predicting 0 everywhere, where the ReLU passes no gradient.
+        blocks["6"] = nn.Conv2d(in_ch, 1, 1)
         self.decoder = nn.ModuleDict(blocks)
 
     def width_layers(self) -> list[tuple[str, nn.Module]]:

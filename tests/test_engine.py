@@ -1,0 +1,215 @@
+"""The NetAdapt loop: schedule, width search, selection, budgets, failures, resume, the run directory."""
+
+import json
+import math
+
+import pandas as pd
+import pytest
+import torch
+from toys import TinyEncoderDecoder, ToyTask
+
+from netadapt.config import config_from_dict
+from netadapt.engine import NetAdapt, score_proposal
+from netadapt.errors import ConfigError
+from netadapt.groups import channel_groups
+from netadapt.oracles.macs import MacsOracle
+from netadapt.schedule import ReductionSchedule
+from netadapt.search import candidate_widths, search_width
+
+EXAMPLE = torch.randn(1, 3, 16, 16)
+
+
+def toy_config(**netadapt):
+    settings = {"granularity": 4, "min_channels": 4, "initial_reduction": 0.1, "decay": 0.9, "max_iterations": 3,
+                "short_term": {"steps": 2, "batch_size": 8, "lr": 0.01},
+                "long_term": {"steps": 2, "batch_size": 8}}
+    settings.update(netadapt)
+    return config_from_dict({"input_size": [32, 32], "device": "cpu", "pretrain": {"steps": 0},
+                             "resource": {"budget": 0.75}, "netadapt": settings})
+
+
+def engine(cfg, task=None, seed=0):
+    torch.manual_seed(seed)
+    model = TinyEncoderDecoder()
+    return NetAdapt(model, task or ToyTask(), MacsOracle((16, 16)), cfg, progress=False, example_inputs=EXAMPLE)
+
+
+def test_schedule_follows_the_authors_formula():
+    schedule = ReductionSchedule(1000.0, 0.025, 0.96)
+    assert schedule.reduction(0) == pytest.approx(25.0)
+    assert schedule.reduction(3) == pytest.approx(25.0 * 0.96 ** 3)
+    assert schedule.target(2, 900.0) == pytest.approx(900.0 - 25.0 * 0.96 ** 2)
+    assert schedule.total_reduction(10_000) == pytest.approx(1000 * 0.025 / 0.04, rel=1e-6)  # the 62.5% cap
+
+
+def test_candidate_widths_are_on_the_grid_and_below_the_current_width():
+    assert candidate_widths(64, 8, 8) == [56, 48, 40, 32, 24, 16, 8]
+    assert candidate_widths(60, 8, 16) == [56, 48, 40, 32, 24, 16]
+    assert candidate_widths(8, 8, 8) == []
+
+
+class ChannelCount:
+    """A toy oracle: the resource is the total number of conv output channels."""
+
+    name, unit = "channels", "channels"
+
+    def resource(self, model):
+        return float(sum(m.out_channels for m in model.modules() if isinstance(m, torch.nn.Conv2d)))
+
+
+def test_width_search_finds_the_largest_width_meeting_the_target():
+    model = TinyEncoderDecoder(width=32)  # channels 32 + 64 + 32 + 1 = 129
+    groups = {g.name: g for g in channel_groups(model, EXAMPLE)}
+    skip = groups["enc1.0+dec1.0"]  # pruning it removes 2 channels per width step of 1
+    choice = search_width(model, skip, target=129 - 10, resource=ChannelCount().resource, granularity=4,
+                          min_channels=4)
+    assert choice.width == 24 and choice.resource == 129 - 16  # 28 saves only 8 < 10
+    assert choice.evaluations <= 4  # binary search, not a scan of all 7 widths
+    assert search_width(model, skip, target=10, resource=ChannelCount().resource, granularity=4,
+                        min_channels=4) is None
+
+
+def test_selection_rules():
+    metrics = {"score": 0.8}
+    assert score_proposal(metrics, "score", True, "accuracy", 0.9, 100, 90) == 0.8
+    assert score_proposal({"rmse": 0.5}, "rmse", False, "accuracy", 0.4, 100, 90) == -0.5
+    # accuracy_per_resource: -0.1 over 10 units beats -0.15 over 30 units
+    a = score_proposal({"score": 0.8}, "score", True, "accuracy_per_resource", 0.9, 100, 90)
+    b = score_proposal({"score": 0.75}, "score", True, "accuracy_per_resource", 0.9, 100, 70)
+    assert b > a
+    assert score_proposal({"score": 0.9}, "score", True, "accuracy_per_resource", 0.9, 100, 100) == -math.inf
+
+
+def test_a_run_meets_its_budget_and_writes_the_run_directory(tmp_path):
+    result = engine(toy_config()).run(tmp_path / "run")
+    s = result.summary
+    assert s["resource_after"] <= s["budget"] == pytest.approx(0.75 * s["resource_before"])
+    for name in ("config.yaml", "env.json", "history.csv", "proposals.csv", "final.pt", "final.onnx",
+                 "widths.json", "summary.json", "checkpoints/reference.pt", "checkpoints/iter-0000.pt"):
+        assert (tmp_path / "run" / name).is_file(), name
+    history = pd.read_csv(tmp_path / "run" / "history.csv")
+    assert list(history.columns[:8]) == ["iteration", "group", "width", "widths", "resource", "target", "score",
+                                         "seconds"]
+    assert (history["resource"] <= history["target"]).all()
+    assert history["resource"].is_monotonic_decreasing
+    assert isinstance(result.history, pd.DataFrame) and len(result.history) == len(history)
+    widths = json.loads((tmp_path / "run" / "widths.json").read_text())
+    assert widths["groups"] == result.widths
+
+
+def test_proposals_table_has_one_row_per_group_per_iteration(tmp_path):
+    engine(toy_config(max_iterations=1, initial_reduction=0.05)).run(tmp_path / "run")
+    proposals = pd.read_csv(tmp_path / "run" / "proposals.csv")
+    assert set(proposals["group"]) == {"enc1.0+dec1.0", "enc2.0"}
+    assert (proposals["status"] == "done").all()
+
+
+def test_selection_keeps_the_best_scoring_proposal(tmp_path):
+    engine(toy_config(max_iterations=1, initial_reduction=0.05)).run(tmp_path / "run")
+    proposals = pd.read_csv(tmp_path / "run" / "proposals.csv")
+    history = pd.read_csv(tmp_path / "run" / "history.csv")
+    best = proposals.loc[proposals["score"].idxmax()]
+    assert history.loc[0, "group"] == best["group"] and history.loc[0, "width"] == best["width"]
+
+
+def test_a_failing_proposal_is_recorded_and_the_run_goes_on(tmp_path):
+    # Fail every fine-tune of a network whose skip group was pruned (its output is built from fewer channels).
+    task = ToyTask(fail_when=lambda out: out.requires_grad and _skip_pruned[0])
+    cfg = toy_config(max_iterations=1, initial_reduction=0.05)
+    eng = engine(cfg, task)
+    original = eng._evaluate
+
+    def evaluate(parent, groups, proposal):
+        _skip_pruned[0] = proposal.group.startswith("enc1")
+        return original(parent, groups, proposal)
+
+    eng._evaluate = evaluate
+    eng.run(tmp_path / "run")
+    proposals = pd.read_csv(tmp_path / "run" / "proposals.csv").set_index("group")
+    assert proposals.loc["enc1.0+dec1.0", "status"] == "failed"
+    assert "injected failure" in proposals.loc["enc1.0+dec1.0", "error"]
+    assert pd.read_csv(tmp_path / "run" / "history.csv").loc[0, "group"] == "enc2.0"
+
+
+_skip_pruned = [False]
+
+
+class Kill(BaseException):
+    """Stands for the process dying: not an Exception, so nothing in the engine catches it."""
+
+
+def test_resume_after_a_kill_reaches_the_same_widths(tmp_path):
+    cfg = toy_config(max_iterations=3)
+    clean = engine(cfg).run(tmp_path / "clean")
+
+    eng = engine(cfg)
+    calls = [0]
+    original = eng._evaluate
+
+    def dying(parent, groups, proposal):
+        calls[0] += 1
+        if calls[0] == 4:  # in the second iteration, after one of its proposals finished
+            raise Kill()
+        return original(parent, groups, proposal)
+
+    eng._evaluate = dying
+    with pytest.raises(Kill):
+        eng.run(tmp_path / "killed")
+    assert len(pd.read_csv(tmp_path / "killed" / "history.csv")) == 1
+    resumed = engine(cfg).run(tmp_path / "killed", resume=True)
+    assert resumed.widths == clean.widths
+    assert resumed.summary["resource_after"] == clean.summary["resource_after"]
+    a = pd.read_csv(tmp_path / "clean" / "history.csv")
+    b = pd.read_csv(tmp_path / "killed" / "history.csv")
+    pd.testing.assert_frame_equal(a.drop(columns="seconds"), b.drop(columns="seconds"))
+
+
+def test_an_existing_run_directory_is_refused_without_resume_or_force(tmp_path):
+    engine(toy_config(max_iterations=1)).run(tmp_path / "run")
+    with pytest.raises(ConfigError, match=r"run directory exists; use --resume to continue it or --force"):
+        engine(toy_config(max_iterations=1)).run(tmp_path / "run")
+    engine(toy_config(max_iterations=1)).run(tmp_path / "run", force=True)
+
+
+def test_resume_with_another_config_is_refused(tmp_path):
+    engine(toy_config(max_iterations=1)).run(tmp_path / "run")
+    with pytest.raises(ConfigError, match=r"the config differs from the one this run started with"):
+        engine(toy_config(max_iterations=2)).run(tmp_path / "run", resume=True)
+
+
+def test_unreachable_budget_is_refused_before_any_work(tmp_path):
+    cfg = config_from_dict({"resource": {"budget": 0.01}, "pretrain": {"steps": 0},
+                            "netadapt": {"initial_reduction": 0.5, "decay": 0.99}})
+    with pytest.raises(ConfigError, match=r"resource.budget: not reachable: the smallest network \(every group at "
+                                          r"8 channels\) costs"):
+        engine(cfg).run(tmp_path / "run")
+
+
+def test_budget_beyond_the_schedule_cap_is_refused(tmp_path):
+    cfg = config_from_dict({"resource": {"budget": 0.3}, "pretrain": {"steps": 0},
+                            "netadapt": {"granularity": 4, "min_channels": 4}})
+    with pytest.raises(ConfigError, match=r"remove at most 62.5% of the initial resource however many iterations"):
+        engine(cfg).run(tmp_path / "run")
+
+
+def test_absolute_budget_in_the_oracle_unit(tmp_path):
+    initial = MacsOracle((16, 16)).resource(TinyEncoderDecoder())
+    cfg = toy_config()
+    cfg = config_from_dict({**json.loads(json.dumps({"pretrain": {"steps": 0}})),
+                            "resource": {"budget": f"{initial * 0.8:.0f} MACs"},
+                            "netadapt": {"granularity": 4, "min_channels": 4, "initial_reduction": 0.1,
+                                         "short_term": {"steps": 1}, "long_term": {"steps": 0}}})
+    result = engine(cfg).run(tmp_path / "run")
+    assert result.summary["resource_after"] <= initial * 0.8
+
+
+def test_budget_in_the_wrong_unit(tmp_path):
+    cfg = config_from_dict({"resource": {"budget": "5 ms"}, "pretrain": {"steps": 0}})
+    with pytest.raises(ConfigError, match=r"resource.budget: given in ms but the oracle measures MACs"):
+        engine(cfg).run(tmp_path / "run")
+
+
+def test_screening_fine_tunes_only_the_top_k(tmp_path):
+    engine(toy_config(max_iterations=1, initial_reduction=0.05, top_k=1)).run(tmp_path / "run")
+    proposals = pd.read_csv(tmp_path / "run" / "proposals.csv")
+    assert sorted(proposals["status"]) == ["done", "screened_out"]
