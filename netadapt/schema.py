@@ -136,7 +136,12 @@ def from_dict(cls: type, data: dict, path: str = "") -> Any:
     for name, f in fields.items():
         key_path = f"{prefix}{name}"
         if name in data:
-            value = _convert(data[name], hints[name], key_path)
+            raw = data[name]
+            if isinstance(raw, dict) and dataclasses.is_dataclass(hints[name]) \
+                    and f.default_factory is not dataclasses.MISSING:
+                # A partly given section starts from the field's own defaults, not the section type's.
+                raw = {**to_dict(f.default_factory()), **raw}
+            value = _convert(raw, hints[name], key_path)
             _check_range(value, f.metadata, key_path)
             if isinstance(value, tuple):
                 for i, v in enumerate(value):

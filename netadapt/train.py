@@ -63,6 +63,8 @@ def _batches(dataset, batch_size: int, seed: int, workers: int) -> Iterator:
     """Endless shuffled mini-batches; epoch e is shuffled with seed (seed, e), so runs repeat exactly."""
     epoch = 0
     while True:
+        # Reseeding torch per epoch also gives augmenting data sets (NYU) new draws each epoch with workers=0.
+        torch.manual_seed(seed * 100_003 + epoch)
         gen = torch.Generator().manual_seed(seed * 100_003 + epoch)
         loader = DataLoader(dataset, batch_size=batch_size, shuffle=True, drop_last=len(dataset) >= batch_size,
                             generator=gen, num_workers=workers)

@@ -1,0 +1,39 @@
+"""The docs match the code: every config key is in the config reference, every CLI command in the CLI one."""
+
+import dataclasses
+import os
+import typing
+
+from netadapt.cli import build_parser
+from netadapt.config import RunConfig, TrainConfig
+from netadapt.models.fastdepth import FastDepthOptions
+
+DOCS = os.path.join(os.path.dirname(__file__), "..", "docs")
+
+
+def _keys(cls, prefix=""):
+    hints = typing.get_type_hints(cls)
+    for f in dataclasses.fields(cls):
+        if f.name == "options":
+            continue
+        if dataclasses.is_dataclass(hints[f.name]):
+            if hints[f.name] is TrainConfig:
+                continue  # the three fine-tune sections share one table of keys
+            yield from _keys(hints[f.name], f"{prefix}{f.name}.")
+        else:
+            yield f"{prefix}{f.name}"
+
+
+def test_every_config_key_is_documented():
+    text = open(os.path.join(DOCS, "config.md"), encoding="utf-8").read()
+    keys = list(_keys(RunConfig)) + [f"model.{f.name}" for f in dataclasses.fields(FastDepthOptions)]
+    keys += [f.name for f in dataclasses.fields(TrainConfig)]
+    missing = [k for k in keys if f"`{k}`" not in text]
+    assert not missing, f"undocumented config keys: {missing}"
+
+
+def test_every_cli_command_is_documented():
+    text = open(os.path.join(DOCS, "cli.md"), encoding="utf-8").read()
+    sub = next(a for a in build_parser()._actions if a.dest == "command")
+    missing = [name for name in sub.choices if f"`netadapt {name}" not in text]
+    assert not missing, f"undocumented commands: {missing}"
