@@ -84,9 +84,16 @@ def _cmd_build_lut(args: argparse.Namespace) -> int:
             print(json.dumps({"table": report.table_path, "signatures": report.signatures,
                               "measured": report.measured, "seconds": round(report.seconds, 1)}))
         return 0
-    from netadapt.fidelity import format_fidelity, validate_table
+    from pathlib import Path
+
+    from netadapt.fidelity import format_fidelity, plot_fidelity, result_to_json, validate_table
+    from netadapt.io import write_json_atomic
 
     result = validate_table(cfg, table, args.validate, opts, progress=log)
+    stem = Path(report.table_path).with_suffix("")
+    plot_fidelity(result, f"{stem}-fidelity.png", title=f"{cfg.name}: {opts.backend}, {opts.threads} threads")
+    write_json_atomic(f"{stem}-fidelity.json", result_to_json(result))
+    log(f"fidelity report: {stem}-fidelity.json, plot {stem}-fidelity.png")
     if args.json:
         print(json.dumps(result.summary()))
     else:

@@ -195,3 +195,23 @@ def test_fit_calibration_recovers_known_scales():
     assert calibration.scale["dwconv"] == pytest.approx(1.5)
     assert calibration.scale["add"] == pytest.approx(0.8)
     assert calibration.fit_mape == pytest.approx(0.0, abs=1e-9)
+
+
+def test_fidelity_metrics_on_known_predictions(tmp_path):
+    from netadapt.fidelity import FidelityResult, plot_fidelity
+
+    measured = [10.0, 20.0, 30.0, 40.0]
+    lut = [10.4, 19.0, 33.5, 40.0]  # errors 4%, 5%, 11.7%, 0%
+    result = FidelityResult(widths=[(8,)] * 4, measured=measured,
+                            predicted={"lut": lut, "naive_sum": [2 * m for m in measured], "conv_only": measured},
+                            neighbour_parent=[0, 1], neighbour_measured=[9.0, 18.0],
+                            neighbour_predicted={"lut": [9.4, 17.0], "naive_sum": [18.0, 36.0],
+                                                 "conv_only": [9.0, 18.0]},
+                            reference_repeats=[7.0, 7.2, 7.1])
+    m = result.metrics("lut")
+    assert m["mape"] == pytest.approx((0.04 + 0.05 + 3.5 / 30) / 4)
+    assert (m["within_5"], m["within_10"], m["spearman"], m["n"]) == (0.75, 0.75, 1.0, 4)
+    assert m["reduction_mape"] == pytest.approx(0.0)  # both neighbours: predicted reduction = measured
+    assert result.metrics("naive_sum")["reduction_mape"] == pytest.approx(1.0)
+    assert set(result.summary()) >= {"mape", "within_5", "within_10", "spearman", "reduction_mape", "n"}
+    assert plot_fidelity(result, tmp_path / "f.png").stat().st_size > 0
