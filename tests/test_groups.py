@@ -1,12 +1,14 @@
 """Channel groups from the dependency graph: FastDepth's hand-checked groups, other topologies, surgery."""
 
+import copy
+
 import pytest
 import torch
 from torch import nn
 
 from netadapt import create_model
 from netadapt.config import config_from_dict
-from netadapt.groups import UnsupportedOpError, channel_groups, channel_importance, prune_group, pruned_copy
+from netadapt.groups import UnsupportedOpError, channel_groups, channel_importance, prune_group
 from netadapt.models.resnet import BasicBlock
 
 X = torch.randn(1, 3, 64, 64)
@@ -126,8 +128,9 @@ def test_surgery_keeps_what_the_network_computes_on_kept_channels(skip, index):
             bn.running_var.uniform_(0.5, 1.5)
     group = channel_groups(model, X)[index]
     keep = max(1, group.width // 2 - 3)
-    pruned = pruned_copy(model, group, keep)
-    kept = sorted(torch.argsort(channel_importance(model, group), descending=True, stable=True)[:keep].tolist())
+    pruned = copy.deepcopy(model)
+    kept = prune_group(pruned, group, keep)
+    assert len(kept) == keep
     _zero_removed_inputs(model, group, kept)
     x = torch.randn(2, 3, 64, 64)
     with torch.no_grad():
