@@ -13,7 +13,7 @@ model:
 data:
   name: synthetic
   train_samples: 400
-  val_samples: 32
+  val_samples: 48
   test_samples: 64
 task:
   name: depth
@@ -22,7 +22,7 @@ resource:
   oracle: macs
   budget: 0.6
 pretrain:
-  steps: 150
+  steps: 900
   batch_size: 8
   lr: 0.01
 netadapt:
@@ -33,7 +33,7 @@ netadapt:
   max_iterations: 6
   selection: accuracy
   short_term:
-    steps: 6
+    steps: 10
     batch_size: 8
     lr: 0.001
     schedule: constant

@@ -144,7 +144,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("plot", help="draw a run's channel profile and trajectory")
     p.add_argument("run_dir", help="run directory")
-    p.add_argument("--what", default="all", choices=["channels", "trajectory", "all"])
+    p.add_argument("--what", default="all", choices=["channels", "trajectory", "examples", "all"])
     p.add_argument("--out", default=None, help="output PNG (with --what channels or trajectory)")
     p.set_defaults(func=_cmd_plot)
 

@@ -10,12 +10,13 @@ import matplotlib
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
+import matplotlib.ticker  # noqa: E402
 
 from netadapt.errors import ConfigError  # noqa: E402
 from netadapt.io import atomic_path  # noqa: E402
 from netadapt.rundir import read_rows  # noqa: E402
 
-__all__ = ["plot_channels", "plot_trajectory", "plot_run", "block_inputs"]
+__all__ = ["plot_channels", "plot_trajectory", "plot_examples", "plot_run", "block_inputs"]
 
 
 def _read_json(path: Path) -> dict:
@@ -74,9 +75,10 @@ def plot_trajectory(run_dir: str | Path, out: str | Path | None = None) -> Path:
     ys = [summary["val_before"][metric]] + [row[key] for row in history]
     fig, ax = plt.subplots(figsize=(6.5, 4.2))
     ax.plot(xs, ys, "o-", color="#2b6cb0", label="NetAdapt (short-term fine-tuned)")
-    for i, (x, y) in enumerate(zip(xs, ys)):
-        if i in (0, len(xs) - 1):
-            ax.annotate(f"iter {i}", (x, y), textcoords="offset points", xytext=(4, 4), fontsize=7)
+    ax.annotate("reference", (xs[0], ys[0]), textcoords="offset points", xytext=(4, 4), fontsize=7)
+    if len(xs) > 1:
+        ax.annotate(f"iteration {len(xs) - 2}", (xs[-1], ys[-1]), textcoords="offset points", xytext=(4, 4),
+                    fontsize=7)
     baseline = summary.get("uniform_baseline") or []
     if baseline:
         pts = sorted((row["resource"], row[key]) for row in baseline)
@@ -85,7 +87,9 @@ def plot_trajectory(run_dir: str | Path, out: str | Path | None = None) -> Path:
     ax.scatter([summary["resource_after"]], [summary["test_after"][metric]], marker="*", s=120, color="#2f855a",
                zorder=5, label="final, long-term fine-tuned (test split)")
     ax.axvline(summary["budget"], color="grey", ls=":", lw=1, label="budget")
-    ax.set_xlabel(f"resource ({summary['oracle']}, {summary['unit']})")
+    if summary["unit"] != "ms":
+        ax.xaxis.set_major_formatter(matplotlib.ticker.EngFormatter(unit=""))
+    ax.set_xlabel(f"{summary['unit']} ({summary['oracle']} oracle)")
     ax.set_ylabel(f"{metric} (val split)")
     ax.invert_xaxis()
     ax.set_title("NetAdapt trajectory")
@@ -93,10 +97,63 @@ def plot_trajectory(run_dir: str | Path, out: str | Path | None = None) -> Path:
     return _save(fig, Path(out) if out else run_dir / "trajectory.png")
 
 
+def load_run_models(run_dir: Path):
+    """The run's config, task, reference network and final network, rebuilt from the run directory."""
+    import torch
+
+    from netadapt.checkpoint import read_checkpoint
+    from netadapt.config import load_config
+    from netadapt.engine import restore_pruned
+    from netadapt.models import create_model
+    from netadapt.tasks import create_task
+
+    cfg = load_config(run_dir / "config.yaml")
+    reference = create_model(dataclass_replace_checkpoint(cfg))
+    reference.load_state_dict(read_checkpoint(run_dir / "checkpoints" / "reference.pt")["state_dict"])
+    final_payload = read_checkpoint(run_dir / "final.pt")
+    example = torch.zeros(1, 3, *cfg.input_size)
+    final = restore_pruned(reference, final_payload["extra"].get("prune_history", []), example)
+    final.load_state_dict(final_payload["state_dict"])
+    return cfg, create_task(cfg), reference.eval(), final.eval()
+
+
+def dataclass_replace_checkpoint(cfg):
+    """The config without model.checkpoint: the run directory's own checkpoints are loaded instead."""
+    import dataclasses
+
+    return dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, checkpoint=None))
+
+
+def plot_examples(run_dir: str | Path, out: str | Path | None = None, count: int = 4) -> Path:
+    """Test images with their ground truth and the predictions of the reference and the pruned network."""
+    import torch
+
+    run_dir = Path(run_dir)
+    cfg, task, reference, final = load_run_models(run_dir)
+    data = task.dataset("test")
+    count = min(count, len(data))
+    fig, axes = plt.subplots(count, 4, figsize=(10, 2.5 * count), squeeze=False)
+    for row in range(count):
+        rgb, target = data[row]
+        with torch.no_grad():
+            preds = [m(rgb[None])[0, 0].clamp(min=0) for m in (reference, final)]
+        vmax = float(target.max())
+        panels = [(rgb.permute(1, 2, 0).numpy(), "rgb", None), (target[0].numpy(), "ground truth", "viridis"),
+                  (preds[0].numpy(), "reference", "viridis"), (preds[1].numpy(), "pruned", "viridis")]
+        for ax, (image, title, cmap) in zip(axes[row], panels):
+            ax.imshow(image, cmap=cmap, vmin=0 if cmap else None, vmax=vmax if cmap else None)
+            ax.set_xticks([])
+            ax.set_yticks([])
+            if row == 0:
+                ax.set_title(title, fontsize=9)
+    fig.suptitle("Depth on test images (same colour scale per row, metres)", fontsize=10)
+    return _save(fig, Path(out) if out else run_dir / "examples.png")
+
+
 def plot_run(run_dir: str | Path, what: str = "all", out: str | Path | None = None) -> list[Path]:
-    """Draw `what` (channels | trajectory | all) for a run directory; `out` names the file for one figure."""
-    if what not in ("channels", "trajectory", "all"):
-        raise ConfigError(f"--what: unknown figure {what!r} (allowed: channels, trajectory, all)")
+    """Draw `what` (channels | trajectory | examples | all) for a run directory; `out` names one figure's file."""
+    if what not in ("channels", "trajectory", "examples", "all"):
+        raise ConfigError(f"--what: unknown figure {what!r} (allowed: channels, trajectory, examples, all)")
     if what == "all" and out:
         raise ConfigError("--out: give --what channels or trajectory together with --out")
     done = []
@@ -104,4 +161,6 @@ def plot_run(run_dir: str | Path, what: str = "all", out: str | Path | None = No
         done.append(plot_channels(run_dir, out))
     if what in ("trajectory", "all"):
         done.append(plot_trajectory(run_dir, out))
+    if what in ("examples", "all"):
+        done.append(plot_examples(run_dir, out))
     return done
