@@ -100,7 +100,7 @@ class TrainConfig:
     step_every: int = field(default=1000, metadata={"min": 1})
     step_gamma: float = field(default=0.2, metadata={"min": 0, "min_exclusive": True, "max": 1})
     warmup_steps: int = field(default=0, metadata={"min": 0})
-    channels_last: bool = False
+    channels_last: bool = True
     max_grad_norm: float | None = field(default=None, metadata={"min": 0, "min_exclusive": True})
 
 

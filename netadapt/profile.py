@@ -24,7 +24,7 @@ def _si(value: float) -> str:
     for scale, suffix in ((1e9, "G"), (1e6, "M"), (1e3, "k")):
         if abs(value) >= scale:
             return f"{value / scale:.3f} {suffix}"
-    return f"{value:g}"
+    return f"{value:.4g}"
 
 
 def format_profile(report: dict, title: str = "") -> str:
