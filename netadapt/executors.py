@@ -4,6 +4,8 @@ from __future__ import annotations
 
 from typing import Any, Callable, Iterable, Iterator, Protocol
 
+from netadapt.registry import Registry
+
 __all__ = ["Executor", "SequentialExecutor", "register_executor", "create_executor"]
 
 
@@ -26,17 +28,15 @@ class SequentialExecutor:
                 yield job, err
 
 
-_REGISTRY: dict[str, Callable[[Any], Executor]] = {"sequential": lambda cfg: SequentialExecutor()}
+EXECUTORS: Registry[Callable[[Any], Executor]] = Registry("executor", "executor.name", "netadapt.executors")
+EXECUTORS.add("sequential", lambda cfg: SequentialExecutor())
 
 
 def register_executor(name: str, factory: Callable[[Any], Executor]) -> None:
-    _REGISTRY[name] = factory
+    EXECUTORS.add(name, factory)
 
 
 def create_executor(cfg: Any) -> Executor:
-    from netadapt.errors import ConfigError
-
+    """The executor `executor.name` names (sequential when the config has no executor section)."""
     name = getattr(getattr(cfg, "executor", None), "name", "sequential")
-    if name not in _REGISTRY:
-        raise ConfigError(f"executor.name: unknown executor {name!r} (available: {', '.join(sorted(_REGISTRY))})")
-    return _REGISTRY[name](cfg)
+    return EXECUTORS.get(name)(cfg)

@@ -34,7 +34,7 @@ def test_profile_table(repo_root, capsys):
 
 def test_set_overrides_reach_the_model(repo_root, capsys):
     assert main(["profile", f"{repo_root}/experiments/fastdepth.yaml", "--json",
-                 "--set", "model.encoder=resnet18", "--set", "model.skip=none"]) == 0
+                 "--set", "model.encoder=resnet18", "--set", "model.skip=none", "--oracle", "macs"]) == 0
     report = json.loads(capsys.readouterr().out)
     assert report["encoder"]["weights"] == pytest.approx(11.7e6, rel=0.01)
 

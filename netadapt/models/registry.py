@@ -9,10 +9,9 @@ from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass
-from importlib import metadata
 from typing import Any, Callable
 
-from netadapt.errors import ConfigError
+from netadapt.registry import Registry
 
 __all__ = ["ModelSpec", "register_model", "get_model_spec", "list_models", "create_model"]
 
@@ -29,8 +28,7 @@ class ModelSpec:
     check: Callable[[Any, tuple[int, ...] | None, tuple[int, int]], None] | None = None
 
 
-_REGISTRY: dict[str, ModelSpec] = {}
-_entry_points_loaded = False
+MODELS: Registry[ModelSpec] = Registry("model", "model.name", ENTRY_POINT_GROUP)
 
 
 def register_model(name: str, *, options: type, check: Callable | None = None):
@@ -39,34 +37,19 @@ def register_model(name: str, *, options: type, check: Callable | None = None):
         raise TypeError("register_model: options must be a dataclass type")
 
     def decorator(build: Callable) -> Callable:
-        if name in _REGISTRY and _REGISTRY[name].build is not build:
-            raise ValueError(f"model {name!r} is already registered")
-        _REGISTRY[name] = ModelSpec(name=name, build=build, options=options, check=check)
+        MODELS.add(name, ModelSpec(name=name, build=build, options=options, check=check))
         return build
 
     return decorator
 
 
-def _load_entry_points() -> None:
-    global _entry_points_loaded
-    if _entry_points_loaded:
-        return
-    _entry_points_loaded = True
-    for ep in metadata.entry_points(group=ENTRY_POINT_GROUP):
-        ep.load()
-
-
 def list_models() -> list[str]:
     """Names of every registered model, built-in and from entry points."""
-    _load_entry_points()
-    return sorted(_REGISTRY)
+    return MODELS.names()
 
 
 def get_model_spec(name: str) -> ModelSpec:
-    _load_entry_points()
-    if name not in _REGISTRY:
-        raise ConfigError(f"model.name: unknown model {name!r} (registered: {', '.join(list_models())})")
-    return _REGISTRY[name]
+    return MODELS.get(name)
 
 
 def create_model(cfg: Any):

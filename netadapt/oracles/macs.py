@@ -3,39 +3,45 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import ClassVar
 
 from torch import nn
 
 from netadapt.complexity import count_complexity
 from netadapt.oracles.registry import register_oracle
 
-__all__ = ["MacsOracle", "ParamsOracle"]
+__all__ = ["CountingOracle", "MacsOracle", "ParamsOracle"]
 
 
 @dataclass(frozen=True)
-class MacsOracle:
+class CountingOracle:
+    """Counts `quantity` over the conv/linear layers at `input_size`, batch 1."""
+
     input_size: tuple[int, int]
-    name: str = "macs"
-    unit: str = "MACs"
+    quantity: ClassVar[str]
+    name: ClassVar[str]
+    unit: ClassVar[str]
 
     def resource(self, model: nn.Module) -> float:
-        return float(count_complexity(model, self.input_size).macs)
+        return float(getattr(count_complexity(model, tuple(self.input_size)), self.quantity))
 
     def breakdown(self, model: nn.Module) -> dict[str, float]:
-        return {layer.name: float(layer.macs) for layer in count_complexity(model, self.input_size).layers}
+        layers = count_complexity(model, tuple(self.input_size)).layers
+        return {layer.name: float(getattr(layer, self.quantity)) for layer in layers}
 
 
 @dataclass(frozen=True)
-class ParamsOracle:
-    input_size: tuple[int, int]
-    name: str = "params"
-    unit: str = "weights"
+class MacsOracle(CountingOracle):
+    quantity: ClassVar[str] = "macs"
+    name: ClassVar[str] = "macs"
+    unit: ClassVar[str] = "MACs"
 
-    def resource(self, model: nn.Module) -> float:
-        return float(count_complexity(model, self.input_size).weights)
 
-    def breakdown(self, model: nn.Module) -> dict[str, float]:
-        return {layer.name: float(layer.weights) for layer in count_complexity(model, self.input_size).layers}
+@dataclass(frozen=True)
+class ParamsOracle(CountingOracle):
+    quantity: ClassVar[str] = "weights"
+    name: ClassVar[str] = "params"
+    unit: ClassVar[str] = "weights"
 
 
 @register_oracle("macs")

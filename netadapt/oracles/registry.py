@@ -7,12 +7,11 @@ entry-point group.
 
 from __future__ import annotations
 
-from importlib import metadata
 from typing import Any, Callable, Protocol, runtime_checkable
 
 from torch import nn
 
-from netadapt.errors import ConfigError
+from netadapt.registry import Registry
 
 __all__ = ["Oracle", "register_oracle", "create_oracle", "list_oracles"]
 
@@ -31,38 +30,23 @@ class Oracle(Protocol):
     def breakdown(self, model: nn.Module) -> dict[str, float] | None: ...
 
 
-_REGISTRY: dict[str, Callable[[Any], Oracle]] = {}
-_entry_points_loaded = False
+ORACLES: Registry[Callable[[Any], Oracle]] = Registry("oracle", "resource.oracle", ENTRY_POINT_GROUP)
 
 
 def register_oracle(name: str):
     """Decorator registering a factory `factory(run_config) -> Oracle` under `name`."""
 
     def decorator(factory: Callable[[Any], Oracle]) -> Callable[[Any], Oracle]:
-        if name in _REGISTRY and _REGISTRY[name] is not factory:
-            raise ValueError(f"oracle {name!r} is already registered")
-        _REGISTRY[name] = factory
+        ORACLES.add(name, factory)
         return factory
 
     return decorator
 
 
-def _load_entry_points() -> None:
-    global _entry_points_loaded
-    if not _entry_points_loaded:
-        _entry_points_loaded = True
-        for ep in metadata.entry_points(group=ENTRY_POINT_GROUP):
-            ep.load()
-
-
 def list_oracles() -> list[str]:
-    _load_entry_points()
-    return sorted(_REGISTRY)
+    return ORACLES.names()
 
 
 def create_oracle(cfg: Any, name: str | None = None) -> Oracle:
     """The oracle a run config names in `resource.oracle` (or `name`, to override it)."""
-    name = name or cfg.resource.oracle
-    if name not in list_oracles():
-        raise ConfigError(f"resource.oracle: unknown oracle {name!r} (registered: {', '.join(list_oracles())})")
-    return _REGISTRY[name](cfg)
+    return ORACLES.get(name or cfg.resource.oracle)(cfg)

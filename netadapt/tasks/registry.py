@@ -8,14 +8,13 @@ entry-point group.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from importlib import metadata
 from typing import Any, Callable, Protocol, runtime_checkable
 
 import torch
 from torch import nn
 from torch.utils.data import Dataset
 
-from netadapt.errors import ConfigError
+from netadapt.registry import Registry
 
 __all__ = ["Task", "TaskSpec", "register_task", "get_task_spec", "list_tasks", "create_task"]
 
@@ -43,38 +42,25 @@ class TaskSpec:
     metrics: tuple[str, ...]
 
 
-_REGISTRY: dict[str, TaskSpec] = {}
-_entry_points_loaded = False
+TASKS: Registry[TaskSpec] = Registry("task", "task.name", ENTRY_POINT_GROUP)
 
 
 def register_task(name: str, *, metrics: tuple[str, ...]):
     """Decorator registering `factory(run_config) -> Task` under `name`, with the metric names it reports."""
 
     def decorator(factory: Callable[[Any], Task]) -> Callable[[Any], Task]:
-        _REGISTRY[name] = TaskSpec(name=name, factory=factory, metrics=tuple(metrics))
+        TASKS.add(name, TaskSpec(name=name, factory=factory, metrics=tuple(metrics)), replace=True)
         return factory
 
     return decorator
 
 
-def _load_entry_points() -> None:
-    global _entry_points_loaded
-    if not _entry_points_loaded:
-        _entry_points_loaded = True
-        for ep in metadata.entry_points(group=ENTRY_POINT_GROUP):
-            ep.load()
-
-
 def list_tasks() -> list[str]:
-    _load_entry_points()
-    return sorted(_REGISTRY)
+    return TASKS.names()
 
 
 def get_task_spec(name: str) -> TaskSpec:
-    _load_entry_points()
-    if name not in _REGISTRY:
-        raise ConfigError(f"task.name: unknown task {name!r} (registered: {', '.join(list_tasks())})")
-    return _REGISTRY[name]
+    return TASKS.get(name)
 
 
 def create_task(cfg: Any) -> Task:
