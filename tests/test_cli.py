@@ -87,3 +87,32 @@ def test_debug_shows_the_traceback(write_yaml):
     proc = subprocess.run([sys.executable, "-m", "netadapt.cli", "--debug", "profile", path],
                           capture_output=True, text=True)
     assert proc.returncode != 0 and "Traceback" in proc.stderr
+
+
+@pytest.mark.parametrize("text,message", [
+    ("resource: {budget: 1.5}\n", "resource.budget: 1.5 is not a fraction in (0, 1]; a budget above 1 would grow "
+                                  "the network. For an absolute budget give the unit, e.g. '5 ms' or '0.37 GMACs'"),
+    ("netadapt: {granularity: 0}\n", "netadapt.granularity: must be at least 1, got 0"),
+    ("resource: {oracle: flops}\n", "resource.oracle: unknown oracle 'flops' (registered: latency, lut, macs, "
+                                    "params)"),
+])
+def test_run_refuses_bad_configs_in_one_line(write_yaml, capsys, tmp_path, text, message):
+    path = write_yaml(text)
+    assert main(["run", path, "--out", str(tmp_path / "run")]) == 2
+    assert capsys.readouterr().err == f"netadapt: error: {path}: {message}\n"
+    assert not (tmp_path / "run").exists()
+
+
+def test_run_with_a_missing_table(write_yaml, capsys, tmp_path):
+    path = write_yaml("resource: {oracle: lut, table: nowhere/table.csv}\n")
+    assert main(["run", path, "--out", str(tmp_path / "run")]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("netadapt: error: ") and "nowhere/table.csv" in err and err.count("\n") == 1
+
+
+def test_run_with_an_unreachable_budget(write_yaml, capsys, tmp_path):
+    path = write_yaml("input_size: [64, 64]\nresource: {budget: 0.01}\npretrain: {steps: 0}\n"
+                      "netadapt: {initial_reduction: 0.5, decay: 0.99}\n")
+    assert main(["run", path, "--out", str(tmp_path / "run")]) == 2
+    assert capsys.readouterr().err.startswith(
+        "netadapt: error: resource.budget: not reachable: the smallest network (every group at 8 channels) costs")
