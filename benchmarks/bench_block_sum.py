@@ -6,8 +6,8 @@ In one process (one runtime), interleaved, for the reference FastDepth: the whol
 signature alone; an Identity model per signature (the per-call cost of a session run with that input: feed,
 output allocation and copy); and the same three with NCHWc layout optimisation off (graph level EXTENDED), to
 isolate the layout conversions (ReorderInput/ReorderOutput) each isolated conv pays at its edges. ORT's own
-profiler then attributes kernel time in context (whole model) versus alone. Writes
-benchmarks/results/block_sum.json.
+profiler then attributes kernel time in context (whole model) versus alone, and the signatures are timed on the
+kernel clock build-lut uses (profiler kernel time without reorders). Writes benchmarks/results/block_sum.json.
 """
 
 from __future__ import annotations
@@ -30,7 +30,7 @@ from netadapt.build_lut import model_template, reference_widths, _builder  # noq
 from netadapt.config import load_config  # noqa: E402
 from netadapt.io import write_json_atomic  # noqa: E402
 from netadapt.runtimes.onnx import OPSET, export_onnx, signature_onnx  # noqa: E402
-from netadapt.runtimes.ort_timer import random_feed, time_sessions  # noqa: E402
+from netadapt.runtimes.ort_timer import random_feed, time_models, time_sessions  # noqa: E402
 
 RESULTS = os.path.join(os.path.dirname(os.path.abspath(__file__)), "results")
 
@@ -44,22 +44,22 @@ def identity_model(shape: list[int], inputs: int) -> bytes:
     return helper.make_model(graph, opset_imports=[helper.make_opsetid("", OPSET)]).SerializeToString()
 
 
-def session(model: bytes, threads: int, level: str, profile_dir: str | None = None) -> ort.InferenceSession:
+def session(model: bytes, threads: int, level: str, profile_prefix: str | None = None) -> ort.InferenceSession:
     options = ort.SessionOptions()
     options.intra_op_num_threads = threads
     options.log_severity_level = 3
     if level == "extended":
         options.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_EXTENDED
-    if profile_dir:
+    if profile_prefix:
         options.enable_profiling = True
-        options.profile_file_prefix = os.path.join(profile_dir, "p")
+        options.profile_file_prefix = profile_prefix
     return ort.InferenceSession(model, sess_options=options, providers=["CPUExecutionProvider"])
 
 
 def profiled_kernel_us(model: bytes, threads: int, runs: int = 30) -> dict[str, float]:
     """Mean per-run kernel time by op type, from ORT's profiler (in-context attribution)."""
     with tempfile.TemporaryDirectory() as tmp:
-        s = session(model, threads, "all", tmp)
+        s = session(model, threads, "all", os.path.join(tmp, "p"))
         feed = random_feed(s)
         for _ in range(runs):
             s.run(None, feed)
@@ -93,10 +93,21 @@ def main() -> int:
             t = [x.median_ms for x in time_sessions(sessions, warmup=5, repeats=60, rounds=3)]
             n = len(sigs)
             row[level] = {"whole_ms": t[0], "sum_blocks_ms": sum(t[1:1 + n]), "sum_identity_ms": sum(t[1 + n:])}
+        kernel = time_models(blocks, threads, warmup=5, repeats=60, rounds=3, clock="kernel")
+        row["all"]["sum_blocks_kernel_clock_ms"] = sum(t.median_ms for t in kernel)
+        with tempfile.TemporaryDirectory() as tmp:  # the same kernel clock, but the blocks interleaved
+            profiled = [session(m, threads, "all", os.path.join(tmp, f"s{i}")) for i, m in enumerate(blocks)]
+            mixed = time_sessions(profiled, warmup=5, repeats=60, rounds=3, clock="kernel")
+        row["all"]["sum_blocks_kernel_clock_interleaved_ms"] = sum(t.median_ms for t in mixed)
+        whole_kernel = time_models([whole], threads, warmup=5, repeats=60, rounds=3, clock="kernel")[0]
+        row["all"]["whole_kernel_clock_ms"] = whole_kernel.median_ms
         reps.append(row)
         a, e = row["all"], row["extended"]
         print(f"rep {rep}: default opts: whole {a['whole_ms']:.2f} ms, blocks {a['sum_blocks_ms']:.2f} "
-              f"({a['sum_blocks_ms'] / a['whole_ms'] - 1:+.0%}), identity runs {a['sum_identity_ms']:.2f}; "
+              f"({a['sum_blocks_ms'] / a['whole_ms'] - 1:+.0%}), identity runs {a['sum_identity_ms']:.2f}, "
+              f"blocks on the kernel clock {a['sum_blocks_kernel_clock_ms']:.2f} "
+              f"({a['sum_blocks_kernel_clock_ms'] / a['whole_ms'] - 1:+.0%}; interleaved "
+              f"{a['sum_blocks_kernel_clock_interleaved_ms']:.2f}; whole {a['whole_kernel_clock_ms']:.2f}); "
               f"no NCHWc: whole {e['whole_ms']:.2f}, blocks {e['sum_blocks_ms']:.2f} "
               f"({e['sum_blocks_ms'] / e['whole_ms'] - 1:+.0%})", flush=True)
     whole_ops = profiled_kernel_us(whole, threads)

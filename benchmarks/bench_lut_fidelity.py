@@ -2,16 +2,21 @@
 
     python benchmarks/bench_lut_fidelity.py experiments/fastdepth.yaml \
         --table latency_tables/fastdepth-ort-cpu-2t.csv --n 40
+    python benchmarks/bench_lut_fidelity.py experiments/fastdepth.yaml --table OTHER.csv \
+        --rescore latency_tables/fastdepth-ort-cpu-2t-fidelity.json --out benchmarks/results/lut_rescore.json
 
 Draws N random pruned FastDepth shapes (widths on the granularity grid, skip-coupled) and two one-group-pruned
 neighbours of each, measures them all end to end (interleaved, the reference network once per chunk), and
 compares the calibrated table, the naive per-layer sum and a conv-only sum. Prints a table; writes
-benchmarks/results/lut_fidelity.json and a predicted-vs-measured plot.
+benchmarks/results/lut_fidelity.json and a predicted-vs-measured plot. With --rescore it measures nothing: it
+predicts the networks of an existing fidelity report with --table, so two tables are compared on the very
+same measurements.
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import os
 import sys
@@ -23,7 +28,8 @@ from quiet import wait_until_quiet  # noqa: E402
 
 from netadapt.build_lut import BuildOptions  # noqa: E402
 from netadapt.config import load_config  # noqa: E402
-from netadapt.fidelity import format_fidelity, plot_fidelity, result_to_json, validate_table  # noqa: E402
+from netadapt.fidelity import (format_fidelity, plot_fidelity, rescore, result_from_json,  # noqa: E402
+                               result_to_json, validate_table, validation_shapes)
 from netadapt.io import write_json_atomic  # noqa: E402
 from netadapt.oracles.lut import LatencyTable  # noqa: E402
 
@@ -37,15 +43,32 @@ def main() -> int:
     parser.add_argument("--n", type=int, default=40)
     parser.add_argument("--plot", default="docs/img/lut-fidelity.png")
     parser.add_argument("--out", default=os.path.join(RESULTS, "lut_fidelity.json"))
+    parser.add_argument("--rounds", type=int, default=12, help="round-robin rounds over all networks")
+    parser.add_argument("--calls", type=int, default=10, help="timed calls per network per round")
+    parser.add_argument("--rescore", help="a fidelity JSON to predict with --table instead of measuring")
     args = parser.parse_args()
     cfg = load_config(args.config)
     table = LatencyTable.read(args.table)
     table.check(backend=cfg.resource.backend, device=cfg.resource.device, threads=cfg.resource.threads,
                 input_size=tuple(cfg.input_size))
     opts = BuildOptions.from_config(cfg)
+    if args.rescore:
+        with open(args.rescore, encoding="utf-8") as fh:
+            measured = result_from_json(json.load(fh))
+        if not measured.neighbour_widths:  # reports written before they were stored: replay the seeded draw
+            parents, kids = validation_shapes(cfg, len(measured.widths), opts.granularity)
+            if [tuple(p) for p in parents] != measured.widths:
+                raise SystemExit(f"{args.rescore}: its networks are not the seeded validation draw; measure again")
+            measured = dataclasses.replace(measured, neighbour_widths=[w for ks in kids for w in ks])
+        result = rescore(measured, cfg, table)
+        print(format_fidelity(result))
+        write_json_atomic(args.out, {"config": args.config, "table": args.table, "rescored": args.rescore,
+                                     **result_to_json(result)})
+        return 0
     waited = wait_until_quiet()
     started = time.perf_counter()
-    result = validate_table(cfg, table, args.n, opts, progress=lambda m: print(m, file=sys.stderr, flush=True))
+    result = validate_table(cfg, table, args.n, opts, rounds=args.rounds, calls_per_round=args.calls,
+                            progress=lambda m: print(m, file=sys.stderr, flush=True))
     seconds = time.perf_counter() - started
     print(format_fidelity(result))
     print(f"measured in {seconds:.0f} s (waited {waited:.0f} s for a quiet machine)")

@@ -31,7 +31,7 @@ from netadapt.signatures import SIGNATURE_FIELDS, LayerSignature, WidthsTemplate
 
 __all__ = ["BuildOptions", "BuildReport", "model_template", "reference_widths", "couple_widths", "random_widths",
            "axis_points", "enumerate_signatures", "fit_calibration", "build_table", "write_bundle",
-           "import_measurements", "measure_networks", "calibration_widths", "default_table_path"]
+           "import_measurements", "measure_networks", "network_samples", "signature_clock", "calibration_widths", "default_table_path"]
 
 
 @dataclass(frozen=True)
@@ -47,8 +47,10 @@ class BuildOptions:
     warmup: int = 10
     repeats: int = 60
     rounds: int = 3
-    calibration_networks: int = 16
+    calibration_networks: int = 24
+    calibration_rounds: int = 12
     seed: int = 1234
+    signature_clock: str = "kernel"  # ONNX Runtime: profiler kernel time; torch always times wall clock
 
     @classmethod
     def from_config(cls, cfg: Any, **overrides: Any) -> "BuildOptions":
@@ -194,7 +196,7 @@ def _timing_entries(sigs: list[LayerSignature], opts: BuildOptions, chunk: int =
             from netadapt.runtimes.onnx import signature_onnx, time_onnx_models
 
             timings = time_onnx_models([signature_onnx(s) for s in part], opts.threads, opts.device,
-                                       opts.warmup, opts.repeats, opts.rounds)
+                                       opts.warmup, opts.repeats, opts.rounds, clock=signature_clock(opts))
         else:
             from netadapt.runtimes.torch import signature_module, time_torch_models
 
@@ -204,6 +206,11 @@ def _timing_entries(sigs: list[LayerSignature], opts: BuildOptions, chunk: int =
         if progress is not None:
             progress(f"signatures {min(start + chunk, len(sigs))}/{len(sigs)}")
     return entries
+
+
+def signature_clock(opts: BuildOptions) -> str:
+    """The clock signatures are timed on: kernel time where the runtime has a profiler (ONNX Runtime), else wall."""
+    return opts.signature_clock if opts.backend == "onnxruntime" else "wall"
 
 
 def _input_shapes(sig: LayerSignature) -> list[tuple[int, ...]]:
@@ -233,31 +240,60 @@ def measure_networks(cfg: Any, widths_list: list[tuple[int, ...]], opts: BuildOp
     return out
 
 
+def network_samples(cfg: Any, widths_list: list[tuple[int, ...]], opts: BuildOptions, repeats: int, rounds: int
+                    ) -> list[list[list[float]]]:
+    """Wall-time samples [network][round][call] (ms) of the configured model at each widths, all timed round-robin
+    in one set (ONNX Runtime), so a drift of the shared machine touches every network alike."""
+    if opts.backend != "onnxruntime":
+        raise ConfigError("round-robin network sampling times ONNX Runtime sessions; use --backend onnxruntime")
+    from netadapt.runtimes.onnx import export_onnx, ort_providers
+    from netadapt.runtimes.ort_timer import make_session, sample_sessions
+
+    build = _builder(cfg)
+    provider = ort_providers(opts.device)
+    sessions = [make_session(export_onnx(build(w), tuple(cfg.input_size)), opts.threads, provider)
+                for w in widths_list]
+    samples, _ = sample_sessions(sessions, warmup=opts.warmup, repeats=repeats, rounds=rounds)
+    return samples
+
+
 def calibration_widths(cfg: Any, count: int, seed: int, granularity: int) -> list[tuple[int, ...]]:
     """The reference shape plus `count` random pruned shapes (seeded apart from any validation draw)."""
     rng = np.random.default_rng(seed)
     return [reference_widths(cfg)] + [random_widths(cfg, rng, granularity) for _ in range(count)]
 
 
+def _loo_mape(x: np.ndarray, y: np.ndarray) -> float:
+    """Leave-one-out MAPE of a least-squares fit: how well the form predicts a network it was not fitted on."""
+    errors = []
+    for i in range(len(y)):
+        keep = np.arange(len(y)) != i
+        coef, *_ = np.linalg.lstsq(x[keep], y[keep], rcond=None)
+        errors.append(abs(float(x[i] @ coef) - y[i]) / y[i])
+    return float(np.mean(errors))
+
+
 def fit_calibration(table: LatencyTable, networks: list[tuple[list[LayerSignature], float]]) -> Calibration:
     """Least-squares fit of whole-network latency on per-kind sums of table times (resize and add share a scale).
 
-    With too few networks, or a fit giving a non-positive scale, it falls back to one scale and an intercept.
+    Two forms: a scale per kind plus an intercept, or one scale plus an intercept. With at least 8 networks the
+    per-kind form is kept when its scales are positive and its leave-one-out error is no worse than the single
+    scale's (on noisy measurements the extra scales fit the noise); otherwise the single scale is used.
     """
     sums = [kind_sums((s, table.layer_ms(s)) for s in sigs) for sigs, _ in networks]
     y = np.array([ms for _, ms in networks])
     columns = [[s["conv"] for s in sums], [s["dwconv"] for s in sums], [s["resize"] + s["add"] for s in sums]]
+    ones = np.ones(len(y))
+    single = np.column_stack([np.sum(columns, axis=0), ones])
     scale = None
     if len(networks) >= 8:
-        x = np.column_stack(columns + [np.ones(len(y))])
+        x = np.column_stack(columns + [ones])
         coef, *_ = np.linalg.lstsq(x, y, rcond=None)
-        if np.all(coef[:3] > 0):
+        if np.all(coef[:3] > 0) and _loo_mape(x, y) <= _loo_mape(single, y) + 1e-12:
             scale = {"conv": coef[0], "dwconv": coef[1], "resize": coef[2], "add": coef[2]}
             intercept = coef[3]
     if scale is None:
-        total = np.sum(columns, axis=0)
-        x = np.column_stack([total, np.ones(len(y))])
-        (k, intercept), *_ = np.linalg.lstsq(x, y, rcond=None)
+        (k, intercept), *_ = np.linalg.lstsq(single, y, rcond=None)
         scale = {kind: k for kind in KINDS}
     calibration = Calibration(float(intercept), {k: float(v) for k, v in scale.items()}, len(networks))
     predicted = np.array([calibration.apply(s) for s in sums])
@@ -291,14 +327,19 @@ def _meta(cfg: Any, opts: BuildOptions, method: str, how: str, **extra: Any) -> 
                   granularity=opts.granularity, align=opts.align, method=method, how=how, date=time.strftime("%Y-%m-%dT%H:%M:%S%z"),
                   machine=platform.processor() or platform.machine(), model=_model_summary(cfg),
                   measurement={"warmup": opts.warmup, "repeats": opts.repeats, "rounds": opts.rounds,
-                               "grid_points": opts.grid_points})
+                               "grid_points": opts.grid_points,
+                               "signature_sessions": _SESSIONS[signature_clock(opts)]},
+                  signature_clock=signature_clock(opts))
     values.update(extra)
     return TableMeta(**values)
 
 
 _HOW_MEASURED = ("each signature timed alone as a one-kernel model (batch 1, interleaved rounds, median of "
-                 "{repeats} calls after {warmup} warm-up calls); whole-network latency = calibration applied to "
-                 "the per-kind sums, fitted on {networks} whole networks measured end to end")
+                 "{repeats} calls after {warmup} warm-up calls; {clock}); whole-network latency = calibration "
+                 "applied to the per-kind sums, fitted on {networks} whole networks measured end to end")
+_SESSIONS = {"kernel": "one at a time", "wall": "interleaved"}
+_CLOCK_WORDS = {"kernel": "ONNX Runtime profiler kernel time, layout reorders excluded, one session at a time",
+                "wall": "wall time of the run call"}
 
 
 def _reusable(path: Path, opts: BuildOptions, cfg: Any) -> dict[LayerSignature, TableEntry]:
@@ -310,7 +351,9 @@ def _reusable(path: Path, opts: BuildOptions, cfg: Any) -> dict[LayerSignature, 
     m = old.meta
     same = (m.method == "measured" and m.backend == opts.backend and m.device == opts.device
             and m.threads == opts.threads and tuple(m.input_size) == tuple(cfg.input_size)
-            and m.backend_version == _backend_version(opts.backend))
+            and m.backend_version == _backend_version(opts.backend)
+            and m.signature_clock == signature_clock(opts)
+            and m.measurement.get("signature_sessions", "interleaved") == _SESSIONS[signature_clock(opts)])
     return dict(old.entries) if same else {}
 
 
@@ -331,8 +374,14 @@ def build_table(cfg: Any, opts: BuildOptions, out: str | Path | None = None,
     networks = calibration_widths(cfg, opts.calibration_networks, opts.seed, opts.granularity)
     if progress is not None:
         progress(f"whole networks for calibration: {len(networks)}")
-    measured = measure_networks(cfg, networks, opts)
-    how = _HOW_MEASURED.format(repeats=opts.repeats, warmup=opts.warmup, networks=len(networks))
+    if opts.backend == "onnxruntime":  # round-robin over all of them: a load drift touches every network alike
+        samples = network_samples(cfg, networks, opts, repeats=opts.calibration_rounds * 10,
+                                  rounds=opts.calibration_rounds)
+        measured = [float(np.median([v for block in s for v in block])) for s in samples]
+    else:
+        measured = measure_networks(cfg, networks, opts)
+    how = _HOW_MEASURED.format(repeats=opts.repeats, warmup=opts.warmup, networks=len(networks),
+                               clock=_CLOCK_WORDS[signature_clock(opts)])
     table = LatencyTable(_meta(cfg, opts, "measured", how), entries)
     calibration = fit_calibration(table, [(template.signatures_for(w), ms) for w, ms in zip(networks, measured)])
     seconds = time.perf_counter() - started
@@ -436,10 +485,12 @@ def import_measurements(cfg: Any, csv_path: str | Path, out: str | Path | None =
         else:
             widths = tuple(int(v) for v in row["widths"].split())
             networks.append((template.signatures_for(widths), timing[0]))
+    clock = header.get("signature_clock", "wall")  # bundles measured before the kernel clock timed wall time
     how = ("imported from a measuring bundle run on the device: " + _HOW_MEASURED.format(
-        repeats=header.get("repeats", "?"), warmup=header.get("warmup", "?"), networks=len(networks)))
+        repeats=header.get("repeats", "?"), warmup=header.get("warmup", "?"), networks=len(networks),
+        clock=_CLOCK_WORDS.get(clock, clock)))
     meta = _meta(cfg, opts, "measured", how, backend_version=header["backend_version"],
-                 machine=header.get("machine", ""), date=header.get("date", ""))
+                 machine=header.get("machine", ""), date=header.get("date", ""), signature_clock=clock)
     table = LatencyTable(meta, entries)
     calibration = fit_calibration(table, networks) if networks else Calibration()
     table = table.with_calibration(calibration)

@@ -3,8 +3,14 @@
 Reports MAPE, the share within +-5% and +-10%, Spearman rank correlation, and the error on predicted
 reductions between a network and its one-group-pruned neighbours (what the NetAdapt engine consumes), for the
 calibrated table and, side by side from the same measurements, the naive per-layer sum and a conv-only sum
-(the original NetAdapt table: no upsampling, no adds, no calibration). The reference network is measured once
-in every chunk, so the report also carries the measured oracle's own repeatability.
+(the original NetAdapt table: no upsampling, no adds, no calibration).
+
+The measured side is the noisy one on a shared machine, so all networks are timed round-robin in one set (each
+round runs every network for a block of calls), with several copies of the reference network spread through the
+set: their disagreement is the measured oracle's repeatability in the same run. A neighbour's measured reduction
+is paired: per round, parent median minus neighbour median (the two run back to back), then the median over
+rounds. The same estimator between two reference copies, whose true reduction is zero, gives the noise floor of
+the reduction error.
 """
 
 from __future__ import annotations
@@ -16,13 +22,14 @@ from typing import Any, Callable
 
 import numpy as np
 
-from netadapt.build_lut import (BuildOptions, couple_widths, measure_networks, model_template, random_widths,
+from netadapt.build_lut import (BuildOptions, couple_widths, model_template, network_samples, random_widths,
                                 reference_widths)
 from netadapt.io import atomic_path
 from netadapt.oracles.lut import LatencyTable
 
 __all__ = ["FidelityResult", "PREDICTORS", "validate_table", "fidelity_metrics", "one_group_neighbours",
-           "format_fidelity", "plot_fidelity", "spearman"]
+           "format_fidelity", "plot_fidelity", "spearman", "paired_reduction", "reduction_noise_floor",
+           "validation_shapes", "predict_shapes", "rescore", "result_from_json", "result_to_json"]
 
 PREDICTORS = ("lut", "naive_sum", "conv_only")
 VALIDATION_SEED = 20240  # apart from the calibration draw (BuildOptions.seed)
@@ -40,6 +47,11 @@ class FidelityResult:
     neighbour_measured: list[float]
     neighbour_predicted: dict[str, list[float]]
     reference_repeats: list[float] = field(default_factory=list)
+    # Paired measured reductions parent -> neighbour (ms); when empty, the difference of the two medians is used.
+    neighbour_reduction: list[float] = field(default_factory=list)
+    # Paired "reductions" between reference copies, relative to the reference (true value 0): measurement noise.
+    reference_null_reductions: list[float] = field(default_factory=list)
+    neighbour_widths: list[tuple[int, ...]] = field(default_factory=list)
 
     def metrics(self, predictor: str = "lut") -> dict[str, float]:
         return fidelity_metrics(self, predictor)
@@ -49,6 +61,7 @@ class FidelityResult:
         out: dict[str, Any] = dict(self.metrics("lut"))
         out["baselines"] = {p: self.metrics(p) for p in PREDICTORS if p != "lut"}
         out["repeatability"] = repeatability(self.reference_repeats)
+        out["reduction_noise_floor"] = reduction_noise_floor(self)
         return out
 
 
@@ -71,12 +84,45 @@ def repeatability(samples: list[float]) -> dict[str, float]:
             "range": float((values.max() - values.min()) / np.median(values))}
 
 
+def paired_reduction(parent_rounds: list[list[float]], kid_rounds: list[list[float]]) -> float:
+    """Median over rounds of (parent's round median - neighbour's round median): drift between rounds cancels."""
+    return float(np.median([np.median(p) - np.median(k) for p, k in zip(parent_rounds, kid_rounds)]))
+
+
+def _measured_reductions(result: FidelityResult) -> np.ndarray:
+    if result.neighbour_reduction:
+        return np.asarray(result.neighbour_reduction, dtype=float)
+    parents = np.asarray(result.neighbour_parent, dtype=int)
+    return np.asarray(result.measured)[parents] - np.asarray(result.neighbour_measured)
+
+
+def reduction_noise_floor(result: FidelityResult) -> dict[str, float]:
+    """What the reduction error would be from measurement noise alone, for the resolved neighbours.
+
+    The typical absolute error of a paired reduction is taken from back-to-back reference copies (true reduction 0), scaled
+    to each parent's latency, over that neighbour's measured reduction: the reduction MAPE a perfect predictor
+    would get from this measured side.
+    """
+    null = np.abs(np.asarray(result.reference_null_reductions, dtype=float))
+    if null.size == 0:
+        return {"n_null_pairs": 0}
+    measured = np.asarray(result.measured)
+    parents = np.asarray(result.neighbour_parent, dtype=int)
+    meas_red = _measured_reductions(result)
+    resolved = meas_red >= MIN_RESOLVED_REDUCTION * measured[parents]
+    noise = float(np.mean(null))
+    floor = noise * measured[parents][resolved] / meas_red[resolved]
+    return {"n_null_pairs": int(null.size), "null_reduction_mean_abs": noise,
+            "null_reduction_max_abs": float(null.max()),
+            "reduction_mape_floor": float(floor.mean()) if floor.size else float("nan")}
+
+
 def fidelity_metrics(result: FidelityResult, predictor: str) -> dict[str, float]:
     measured = np.asarray(result.measured)
     predicted = np.asarray(result.predicted[predictor])
     rel = np.abs(predicted - measured) / measured
     parents = np.asarray(result.neighbour_parent, dtype=int)
-    meas_red = measured[parents] - np.asarray(result.neighbour_measured)
+    meas_red = _measured_reductions(result)
     pred_red = predicted[parents] - np.asarray(result.neighbour_predicted[predictor])
     resolved = meas_red >= MIN_RESOLVED_REDUCTION * measured[parents]
     red_err = np.abs(pred_red - meas_red)[resolved] / meas_red[resolved]
@@ -107,40 +153,77 @@ def one_group_neighbours(cfg: Any, widths: tuple[int, ...], rng: np.random.Gener
     return out
 
 
-def validate_table(cfg: Any, table: LatencyTable, n: int, opts: BuildOptions, neighbours: int = 2,
-                   seed: int = VALIDATION_SEED, chunk_parents: int = 3,
-                   progress: Callable[[str], None] | None = None) -> FidelityResult:
-    """Draw n random pruned shapes, measure each (and its neighbours) end to end, and predict each."""
+def validation_shapes(cfg: Any, n: int, granularity: int = 8, neighbours: int = 2, seed: int = VALIDATION_SEED
+                      ) -> tuple[list[tuple[int, ...]], list[list[tuple[int, ...]]]]:
+    """The n random pruned shapes a validation measures and, for each, its one-group-pruned neighbours."""
     rng = np.random.default_rng(seed)
+    parents = [random_widths(cfg, rng, granularity) for _ in range(n)]
+    return parents, [one_group_neighbours(cfg, w, rng, neighbours, granularity) for w in parents]
+
+
+def predict_shapes(cfg: Any, table: LatencyTable, widths: list[tuple[int, ...]]) -> dict[str, list[float]]:
+    """Each predictor's latency (ms) for each shape: the calibrated table, the naive sum, the conv-only sum."""
     template = model_template(cfg)
+    sigs = [template.signatures_for(w) for w in widths]
+    return {"lut": [table.predict(s) for s in sigs],
+            "naive_sum": [table.predict(s, calibrated=False) for s in sigs],
+            "conv_only": [table.raw_sum(s, kinds=("conv", "dwconv")) for s in sigs]}
+
+
+def rescore(result: FidelityResult, cfg: Any, table: LatencyTable) -> FidelityResult:
+    """The same measurements predicted by another table (compare tables without measuring again)."""
+    return dataclasses.replace(result, predicted=predict_shapes(cfg, table, result.widths),
+                               neighbour_predicted=predict_shapes(cfg, table, result.neighbour_widths))
+
+
+def result_from_json(raw: dict) -> FidelityResult:
+    """A FidelityResult from its JSON form (`result_to_json`)."""
+    names = {f.name for f in dataclasses.fields(FidelityResult)}
+    values = {k: v for k, v in raw.items() if k in names}
+    values["widths"] = [tuple(w) for w in values["widths"]]
+    values["neighbour_widths"] = [tuple(w) for w in values.get("neighbour_widths", [])]
+    return FidelityResult(**values)
+
+
+def validate_table(cfg: Any, table: LatencyTable, n: int, opts: BuildOptions, neighbours: int = 2,
+                   seed: int = VALIDATION_SEED, rounds: int = 12, calls_per_round: int = 10,
+                   reference_copies: int = 6, progress: Callable[[str], None] | None = None) -> FidelityResult:
+    """Draw n random pruned shapes and their neighbours, measure all round-robin end to end, predict each."""
     reference = reference_widths(cfg)
-    parents = [random_widths(cfg, rng, opts.granularity) for _ in range(n)]
-    kids = [one_group_neighbours(cfg, w, rng, neighbours, opts.granularity) for w in parents]
-    measured, kid_parent, kid_measured, repeats = [], [], [], []
-    for start in range(0, n, chunk_parents):
-        batch = list(range(start, min(n, start + chunk_parents)))
-        shapes = [reference]
-        for i in batch:
-            shapes += [parents[i]] + kids[i]
-        times = iter(measure_networks(cfg, shapes, opts, chunk=len(shapes)))
-        repeats.append(next(times))
-        for i in batch:
-            measured.append(next(times))
-            for _ in kids[i]:
-                kid_parent.append(i)
-                kid_measured.append(next(times))
-        if progress is not None:
-            progress(f"validation networks {batch[-1] + 1}/{n}")
+    parents, kids = validation_shapes(cfg, n, opts.granularity, neighbours, seed)
+    # Order: each parent directly followed by its neighbours; reference copies spread evenly through the set.
+    shapes: list[tuple[int, ...]] = []
+    roles: list[tuple[str, int]] = []
+    every = max(1, n // max(1, reference_copies))
+    for i in range(n):
+        if i % every == 0 and sum(r == "ref" for r, _ in roles) < 2 * reference_copies:
+            # Two copies back to back, as a parent and its neighbours run: their paired difference is pure noise.
+            shapes += [reference, reference]
+            roles += [("ref", -1), ("ref", -1)]
+        shapes.append(parents[i])
+        roles.append(("parent", i))
+        for k in kids[i]:
+            shapes.append(k)
+            roles.append(("kid", i))
+    if progress is not None:
+        progress(f"validation: {len(shapes)} networks round-robin, {rounds} rounds x {calls_per_round} calls")
+    samples = network_samples(cfg, shapes, opts, repeats=rounds * calls_per_round, rounds=rounds)
+    medians = [float(np.median([v for block in s for v in block])) for s in samples]
+    parent_at = {i: j for j, (r, i) in enumerate(roles) if r == "parent"}
+    refs = [j for j, (r, _) in enumerate(roles) if r == "ref"]
+    measured = [medians[parent_at[i]] for i in range(n)]
+    kid_parent, kid_measured, kid_reduction = [], [], []
+    for j, (role, i) in enumerate(roles):
+        if role == "kid":
+            kid_parent.append(i)
+            kid_measured.append(medians[j])
+            kid_reduction.append(paired_reduction(samples[parent_at[i]], samples[j]))
+    ref_median = float(np.median([medians[j] for j in refs])) if refs else float("nan")
+    null = [paired_reduction(samples[a], samples[a + 1]) / ref_median for a in refs[::2]]
     kid_widths = [w for ks in kids for w in ks]
-
-    def predict_all(shapes: list[tuple[int, ...]]) -> dict[str, list[float]]:
-        sigs = [template.signatures_for(w) for w in shapes]
-        return {"lut": [table.predict(s) for s in sigs],
-                "naive_sum": [table.predict(s, calibrated=False) for s in sigs],
-                "conv_only": [table.raw_sum(s, kinds=("conv", "dwconv")) for s in sigs]}
-
-    return FidelityResult(parents, measured, predict_all(parents), kid_parent, kid_measured,
-                          predict_all(kid_widths), repeats)
+    return FidelityResult(parents, measured, predict_shapes(cfg, table, parents), kid_parent, kid_measured,
+                          predict_shapes(cfg, table, kid_widths), [medians[j] for j in refs], kid_reduction, null,
+                          kid_widths)
 
 
 def format_fidelity(result: FidelityResult) -> str:
@@ -157,8 +240,13 @@ def format_fidelity(result: FidelityResult) -> str:
     lines.append(f"n={m['n']} networks, {len(result.neighbour_measured)} one-group neighbours "
                  f"({m['reductions_resolved']} with a measured reduction >= {MIN_RESOLVED_REDUCTION:.0%})")
     if rep.get("n", 0) >= 2:
-        lines.append(f"measured oracle repeatability (reference network, {rep['n']} interleaved chunks): "
+        lines.append(f"measured oracle repeatability (reference network, {rep['n']} copies in the same run): "
                      f"cv {rep['cv']:.1%}, range {rep['range']:.1%} of {rep['median_ms']:.2f} ms")
+    floor = reduction_noise_floor(result)
+    if floor.get("n_null_pairs"):
+        lines.append(f"reduction noise floor ({floor['n_null_pairs']} back-to-back reference pairs): "
+                     f"mean |null reduction| {floor['null_reduction_mean_abs']:.2%} of the network, "
+                     f"reduction MAPE of a perfect predictor about {floor['reduction_mape_floor']:.1%}")
     return "\n".join(lines)
 
 

@@ -58,3 +58,10 @@ def test_import_of_a_file_without_the_header_is_an_error(tmp_path):
     bad.write_text("kind,file\n")
     with pytest.raises(ConfigError, match="header"):
         import_measurements(cfg, bad, tmp_path / "t.csv")
+
+
+def test_bundle_times_signatures_on_the_kernel_clock_and_the_import_records_it(measured_bundle, tmp_path):
+    cfg, _, out = measured_bundle
+    assert json.loads(out.read_text().splitlines()[0][2:])["signature_clock"] == "kernel"
+    table, _ = import_measurements(cfg, out, tmp_path / "tiny.csv")
+    assert LatencyTable.read(tmp_path / "tiny.csv").meta.signature_clock == "kernel"

@@ -215,3 +215,123 @@ def test_fidelity_metrics_on_known_predictions(tmp_path):
     assert result.metrics("naive_sum")["reduction_mape"] == pytest.approx(1.0)
     assert set(result.summary()) >= {"mape", "within_5", "within_10", "spearman", "reduction_mape", "n"}
     assert plot_fidelity(result, tmp_path / "f.png").stat().st_size > 0
+
+
+def test_table_without_signature_clock_reads_as_wall_time_and_kernel_round_trips(tmp_path):
+    csv_path, json_path = LatencyTable(meta(signature_clock="kernel"), [entry(dw(16), 1.0)]).write(tmp_path / "t")
+    assert LatencyTable.read(csv_path).meta.signature_clock == "kernel"
+    raw = json.loads(json_path.read_text())
+    del raw["signature_clock"]  # a table written before the key existed timed session.run
+    json_path.write_text(json.dumps(raw))
+    assert LatencyTable.read(csv_path).meta.signature_clock == "wall"
+    raw["signature_clock"] = "cycles"
+    json_path.write_text(json.dumps(raw))
+    with pytest.raises(ConfigError, match="signature_clock.*'cycles'.*build-lut"):
+        LatencyTable.read(csv_path)
+
+
+def test_rebuild_does_not_reuse_entries_timed_on_another_clock(tmp_path):
+    from netadapt.build_lut import BuildOptions, _backend_version, _reusable
+
+    cfg = tiny_config()
+    table_meta = meta(backend_version=_backend_version("onnxruntime"), signature_clock="wall")
+    LatencyTable(table_meta, [entry(dw(16), 1.0)]).write(tmp_path / "t.csv")
+    assert _reusable(tmp_path / "t.csv", BuildOptions(signature_clock="wall"), cfg)
+    assert _reusable(tmp_path / "t.csv", BuildOptions(signature_clock="kernel"), cfg) == {}
+
+
+def _profile(runs):
+    """Profiler events of runs given as [(op, duration_us), ...], 1000 us apart, in ORT's JSON layout."""
+    events, ts = [], 0
+    for nodes in runs:
+        start = ts
+        for op, dur in nodes:
+            events.append({"cat": "Node", "name": f"{op}_kernel_time", "ts": ts, "dur": dur,
+                           "args": {"op_name": op}})
+            ts += dur
+        events.append({"cat": "Session", "name": "model_run", "ts": start, "dur": ts - start})
+        ts = start + 1000
+    return events
+
+
+def test_kernel_samples_sum_each_runs_kernels_without_layout_reorders():
+    from netadapt.runtimes.ort_timer import kernel_samples
+
+    events = _profile([[("ReorderInput", 50), ("Conv", 300), ("ReorderOutput", 40)], [("Conv", 200)],
+                       [("Resize", 30), ("Add", 20)]])
+    assert kernel_samples(events) == pytest.approx([0.3, 0.2, 0.05])
+
+
+def test_kernel_clock_reports_only_the_timed_calls():
+    from netadapt.runtimes.onnx import signature_onnx, time_onnx_models
+
+    timings = time_onnx_models([signature_onnx(pw(16, 16)), signature_onnx(dw(16))], threads=1, warmup=2,
+                               repeats=6, rounds=2, clock="kernel")
+    assert [t.repeats for t in timings] == [6, 6]
+    assert all(0 < t.p10_ms <= t.median_ms <= t.p90_ms for t in timings)
+    with pytest.raises(ValueError, match="clock"):
+        time_onnx_models([signature_onnx(dw(16))], threads=1, repeats=1, rounds=1, clock="cpu")
+
+
+def test_paired_reduction_cancels_drift_between_rounds():
+    from netadapt.fidelity import paired_reduction
+
+    parent = [[10.0, 10.2], [15.0, 15.2], [12.0, 12.2]]  # the machine slows down in round 2
+    kid = [[9.0, 9.2], [14.0, 14.2], [11.0, 11.2]]
+    assert paired_reduction(parent, kid) == pytest.approx(1.0)
+
+
+def test_reduction_noise_floor_scales_null_noise_by_each_measured_reduction():
+    from netadapt.fidelity import FidelityResult, reduction_noise_floor
+
+    result = FidelityResult(widths=[(8,)] * 2, measured=[10.0, 20.0], predicted={"lut": [10.0, 20.0]},
+                            neighbour_parent=[0, 1], neighbour_measured=[9.0, 19.9],
+                            neighbour_predicted={"lut": [9.0, 19.0]}, neighbour_reduction=[0.5, 0.05],
+                            reference_null_reductions=[0.01, -0.03])
+    floor = reduction_noise_floor(result)
+    # mean |null| = 2% of the network; only the first neighbour (0.5 ms of 10 ms) is resolved: 0.2 / 0.5
+    assert floor["null_reduction_mean_abs"] == pytest.approx(0.02)
+    assert floor["reduction_mape_floor"] == pytest.approx(0.4)
+    assert result.metrics("lut")["reduction_mape"] == pytest.approx(1.0)  # predicted 1.0 ms against paired 0.5
+
+
+def test_fidelity_json_round_trip_and_rescore_with_another_table():
+    from netadapt.fidelity import FidelityResult, rescore, result_from_json, result_to_json
+
+    cfg = tiny_config()
+    template = model_template(cfg)
+    shapes = [tuple(reference_widths(cfg))] * 2
+    table = LatencyTable(meta(), [entry(s, 1.0) for s in template.signatures_for(shapes[0])])
+    zeros = {p: [0.0, 0.0] for p in ("lut", "naive_sum", "conv_only")}
+    result = FidelityResult(widths=shapes, measured=[5.0, 5.0], predicted=zeros, neighbour_parent=[0],
+                            neighbour_measured=[4.0], neighbour_predicted={p: [0.0] for p in zeros},
+                            neighbour_widths=shapes[:1])
+    back = result_from_json(json.loads(json.dumps(result_to_json(result))))
+    assert back == result
+    scored = rescore(back, cfg, table)
+    assert scored.measured == result.measured
+    assert scored.predicted["naive_sum"] == [float(len(template.signatures_for(shapes[0])))] * 2
+
+
+def test_fit_calibration_keeps_the_form_with_the_lower_leave_one_out_error():
+    import numpy as np
+
+    from netadapt.build_lut import _loo_mape
+
+    add = LayerSignature("add", 16, 16, height=14, width=14)
+    table = LatencyTable(meta(), [entry(pw(16, 16), 1.0), entry(dw(16), 1.0), entry(add, 1.0)])
+    for seed in range(6):
+        rng = np.random.default_rng(seed)
+        counts = rng.integers(1, 6, size=(10, 3)).astype(float)
+        noise = 1.0 + 0.3 * rng.standard_normal(10)  # latency depends on the total only, measured noisily
+        y = (0.5 + counts.sum(axis=1)) * noise
+        networks = [([pw(16, 16)] * int(a) + [dw(16)] * int(b) + [add] * int(c), ms)
+                    for (a, b, c), ms in zip(counts, y)]
+        calibration = fit_calibration(table, networks)
+        ones = np.ones(10)
+        per_kind = _loo_mape(np.column_stack([counts, ones]), y)
+        single = _loo_mape(np.column_stack([counts.sum(axis=1), ones]), y)
+        coef, *_ = np.linalg.lstsq(np.column_stack([counts, ones]), y, rcond=None)
+        kept_per_kind = per_kind <= single and min(coef[:3]) > 0
+        assert calibration.scale["conv"] == pytest.approx(coef[0] if kept_per_kind else calibration.scale["dwconv"])
+        assert (calibration.scale["conv"] != calibration.scale["dwconv"]) == kept_per_kind

@@ -88,6 +88,9 @@ class TableMeta:
     build_seconds: float | None = None
     measurement: dict[str, Any] = field(default_factory=dict)
     calibration: Calibration = field(default_factory=Calibration)
+    # What a row's time is: "wall" (session.run of the one-kernel model) or "kernel" (ONNX Runtime profiler
+    # kernel time, layout reorders excluded). Tables written before this key existed are wall time.
+    signature_clock: str = "wall"
     schema_version: int = SCHEMA_VERSION
 
     def to_json(self) -> dict:
@@ -108,6 +111,9 @@ class TableMeta:
         values = {k: v for k, v in raw.items() if k in known}
         values["input_size"] = tuple(int(v) for v in raw["input_size"])
         values["calibration"] = Calibration(**raw.get("calibration") or {})
+        if values.get("signature_clock", "wall") not in ("wall", "kernel"):
+            raise ConfigError(f"{source}: signature_clock: expected 'wall' or 'kernel', found "
+                              f"{values['signature_clock']!r}; rebuild the table with netadapt build-lut")
         return cls(**values)
 
 

@@ -17,7 +17,7 @@ from onnx import TensorProto, helper, numpy_helper
 from torch import nn
 
 from netadapt.errors import ConfigError
-from netadapt.runtimes.ort_timer import Timing, make_session, time_sessions
+from netadapt.runtimes.ort_timer import Timing, time_models
 from netadapt.signatures import LayerSignature
 
 __all__ = ["OPSET", "export_onnx", "signature_onnx", "ort_providers", "time_onnx_models", "Timing"]
@@ -96,8 +96,10 @@ def ort_providers(device: str) -> str:
 
 
 def time_onnx_models(models: list[bytes], threads: int, device: str = "cpu", warmup: int = 5, repeats: int = 50,
-                     rounds: int = 5) -> list[Timing]:
-    """Time ONNX models interleaved in one process (one runtime only: never mix with torch timing)."""
-    provider = ort_providers(device)
-    sessions = [make_session(m, threads, provider) for m in models]
-    return time_sessions(sessions, warmup=warmup, repeats=repeats, rounds=rounds)
+                     rounds: int = 5, clock: str = "wall") -> list[Timing]:
+    """Time ONNX models interleaved in one process (one runtime only: never mix with torch timing).
+
+    clock="wall" times session.run; clock="kernel" reports the profiler's kernel time without layout reorders.
+    """
+    return time_models(models, threads, ort_providers(device), warmup=warmup, repeats=repeats, rounds=rounds,
+                       clock=clock)
