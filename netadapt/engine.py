@@ -230,7 +230,8 @@ class NetAdapt:
                    dynamic_ncols=True)
         try:
             for iteration in range(len(history), self.na.max_iterations):
-                resource = self._resource(current)
+                # The kept proposal's resource was measured when it was proposed; measure only the reference.
+                resource = float(history[-1]["resource"]) if history else initial
                 if resource <= budget:
                     break
                 row = self._iteration(rd, current, iteration, schedule.target(iteration, resource), resource)
@@ -342,7 +343,7 @@ class NetAdapt:
         model.load_state_dict(payload["state_dict"])
         row = {"iteration": iteration, "group": chosen.group, "width": chosen.width,
                "widths": " ".join(str(w) for w in self._widths(model).values()),
-               "resource": self._resource(model), "target": target, "score": payload["extra"]["score"],
+               "resource": chosen.resource, "target": target, "score": payload["extra"]["score"],
                "seconds": round(time.perf_counter() - start, 2)}
         row.update({f"val_{k}": v for k, v in payload["extra"]["metrics"].items()})
         return model, row
