@@ -222,3 +222,20 @@ def test_unreadable_file_message(tmp_path):
     root = tiny_root(tmp_path, test_files=1)  # a zero-byte placeholder is not HDF5
     with pytest.raises(DataError, match=r"is not a readable HDF5 file .*; download it again"):
         NYUDepth(root, "test")[0]
+
+
+def test_create_dataset_reads_nyu_through_the_config(tmp_path):
+    from netadapt.config import config_from_dict
+    from netadapt.data import create_dataset
+
+    root = tmp_path / "nyu"
+    for s in range(3):
+        write_h5(root / "train" / f"scene_{s}" / "00000.h5")
+    write_h5(root / "val" / "official" / "00000.h5", depth=np.full((480, 640), 3.0, np.float32))
+    cfg = config_from_dict({"data": {"name": "nyu", "root": str(root)}, "input_size": [224, 224]})
+    test = create_dataset(cfg, "test")
+    assert len(test) == 1
+    rgb, depth = test[0]
+    assert rgb.shape == (3, 224, 224) and depth.shape == (1, 224, 224)
+    assert torch.allclose(depth, torch.full_like(depth, 3.0))
+    assert len(create_dataset(cfg, "val")) + len(create_dataset(cfg, "train")) == 3
