@@ -364,6 +364,16 @@ class NetAdapt:
         row.update({f"val_{k}": v for k, v in metrics.items()})
         return row
 
+    def _measured_latency(self, reference: nn.Module, final: nn.Module) -> tuple[float, float]:
+        """Reference and final network timed end to end, interleaved, under the configured runtime and threads."""
+        from netadapt.oracles.latency import LatencyOracle
+
+        r = self.cfg.resource
+        timer = LatencyOracle(tuple(self.cfg.input_size), backend=r.backend, device=r.device, threads=r.threads,
+                              warmup=r.warmup, repeats=r.repeats)
+        before, after = timer.measure_many([copy.deepcopy(reference).cpu().eval(), copy.deepcopy(final).cpu().eval()])
+        return before.median_ms, after.median_ms
+
     def _uniform_baseline(self, rd: RunDir, reference: nn.Module) -> list[dict]:
         """Uniformly scaled networks, each given one short-term fine-tune, scored on val (for the trajectory)."""
         from netadapt.rundir import read_rows, write_rows
@@ -418,12 +428,14 @@ class NetAdapt:
             manifest["model_widths"] = list(current.widths)
         rd.write_widths(manifest)
         baseline = self._uniform_baseline(rd, reference)
+        latency = self._measured_latency(reference, current)
         summary = {
             "oracle": self.oracle.name, "unit": self.oracle.unit,
             "resource_before": initial, "resource_after": self._resource(current), "budget": budget,
             "iterations": len(prune_history), "metric": self.task.metric,
             "test_before": reference_test["test"], "test_after": final_test,
             "val_before": reference_test["val"], "uniform_baseline": baseline,
+            "latency_before_ms": latency[0], "latency_after_ms": latency[1],
         }
         from netadapt.io import write_json_atomic
 

@@ -84,6 +84,7 @@ def test_a_run_meets_its_budget_and_writes_the_run_directory(tmp_path):
     result = engine(toy_config()).run(tmp_path / "run")
     s = result.summary
     assert s["resource_after"] <= s["budget"] == pytest.approx(0.75 * s["resource_before"])
+    assert s["latency_before_ms"] > 0 and s["latency_after_ms"] > 0  # measured end to end in ONNX Runtime
     for name in ("config.yaml", "env.json", "history.csv", "proposals.csv", "final.pt", "final.onnx",
                  "widths.json", "summary.json", "checkpoints/reference.pt", "checkpoints/iter-0000.pt"):
         assert (tmp_path / "run" / name).is_file(), name
