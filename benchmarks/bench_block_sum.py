@@ -26,7 +26,7 @@ sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
 from quiet import wait_until_quiet  # noqa: E402
 
-from netadapt.build_lut import model_template, reference_widths, _builder  # noqa: E402
+from netadapt.build_lut import _builder, model_template, reference_widths  # noqa: E402
 from netadapt.config import load_config  # noqa: E402
 from netadapt.io import write_json_atomic  # noqa: E402
 from netadapt.runtimes.onnx import OPSET, export_onnx, signature_onnx  # noqa: E402

@@ -28,8 +28,15 @@ from quiet import wait_until_quiet  # noqa: E402
 
 from netadapt.build_lut import BuildOptions  # noqa: E402
 from netadapt.config import load_config  # noqa: E402
-from netadapt.fidelity import (format_fidelity, plot_fidelity, rescore, result_from_json,  # noqa: E402
-                               result_to_json, validate_table, validation_shapes)
+from netadapt.fidelity import (  # noqa: E402
+    format_fidelity,
+    plot_fidelity,
+    rescore,
+    result_from_json,
+    result_to_json,
+    validate_table,
+    validation_shapes,
+)
 from netadapt.io import write_json_atomic  # noqa: E402
 from netadapt.oracles.lut import LatencyTable  # noqa: E402
 

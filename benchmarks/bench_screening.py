@@ -1,7 +1,8 @@
 """Screening: what fine-tuning only the top-k proposals (ranked after BatchNorm re-estimation) saves in time and
 costs in accuracy, against the full search, from the same trained reference network.
 
-    python benchmarks/bench_screening.py experiments/fastdepth-quick.yaml --reference runs/fastdepth-quick/checkpoints/reference.pt --top-k 4
+    python benchmarks/bench_screening.py experiments/fastdepth-quick.yaml \
+        --reference runs/fastdepth-quick/checkpoints/reference.pt --top-k 4
 
 Runs NetAdapt twice into temporary run directories (full search, then `netadapt.top_k`), with the reference given
 as model.checkpoint so that neither run pretrains, and prints wall time, fine-tunes run, and the final network's
@@ -17,8 +18,8 @@ from pathlib import Path
 
 from netadapt.config import load_config
 from netadapt.io import write_json_atomic
-from netadapt.rundir import read_rows
 from netadapt.run import run_experiment
+from netadapt.rundir import read_rows
 
 
 def one_run(config: str, overrides: list[str], out: Path) -> dict:

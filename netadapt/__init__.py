@@ -3,12 +3,12 @@
 __version__ = "0.1.0"
 
 from netadapt.config import RunConfig, dump_config, load_config  # noqa: E402
+from netadapt.engine import NetAdapt, NetAdaptResult  # noqa: E402
 from netadapt.errors import ConfigError, DataError, ModelError, NetadaptError, RunError  # noqa: E402
+from netadapt.groups import ChannelGroup, channel_groups, prune_group, register_channel_rule  # noqa: E402
 from netadapt.models import create_model, list_models, register_model  # noqa: E402
 from netadapt.oracles import create_oracle, list_oracles, register_oracle  # noqa: E402
 from netadapt.tasks import Task, create_task, register_task  # noqa: E402
-from netadapt.groups import ChannelGroup, channel_groups, prune_group, register_channel_rule  # noqa: E402
-from netadapt.engine import NetAdapt, NetAdaptResult  # noqa: E402
 
 __all__ = [
     "__version__",

@@ -25,13 +25,22 @@ import numpy as np
 
 from netadapt.errors import ConfigError
 from netadapt.io import write_json_atomic
-from netadapt.oracles.lut import (KINDS, Calibration, LatencyTable, TableEntry, TableMeta, kind_sums,
-                                  signature_kind, table_paths)
+from netadapt.oracles.lut import (
+    KINDS,
+    Calibration,
+    LatencyTable,
+    TableEntry,
+    TableMeta,
+    kind_sums,
+    signature_kind,
+    table_paths,
+)
 from netadapt.signatures import SIGNATURE_FIELDS, LayerSignature, WidthsTemplate, widths_template
 
 __all__ = ["BuildOptions", "BuildReport", "model_template", "reference_widths", "couple_widths", "random_widths",
            "axis_points", "enumerate_signatures", "fit_calibration", "build_table", "write_bundle",
-           "import_measurements", "measure_networks", "network_samples", "signature_clock", "calibration_widths", "default_table_path"]
+           "import_measurements", "measure_networks", "network_samples", "signature_clock", "calibration_widths",
+           "default_table_path"]
 
 
 @dataclass(frozen=True)
@@ -324,7 +333,8 @@ def _model_summary(cfg: Any) -> str:
 def _meta(cfg: Any, opts: BuildOptions, method: str, how: str, **extra: Any) -> TableMeta:
     values = dict(name="", backend=opts.backend, backend_version=_backend_version(opts.backend),
                   device=opts.device, threads=opts.threads, input_size=tuple(cfg.input_size),
-                  granularity=opts.granularity, align=opts.align, method=method, how=how, date=time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+                  granularity=opts.granularity, align=opts.align, method=method, how=how,
+                  date=time.strftime("%Y-%m-%dT%H:%M:%S%z"),
                   machine=platform.processor() or platform.machine(), model=_model_summary(cfg),
                   measurement={"warmup": opts.warmup, "repeats": opts.repeats, "rounds": opts.rounds,
                                "grid_points": opts.grid_points,

@@ -22,8 +22,14 @@ from typing import Any, Callable
 
 import numpy as np
 
-from netadapt.build_lut import (BuildOptions, couple_widths, model_template, network_samples, random_widths,
-                                reference_widths)
+from netadapt.build_lut import (
+    BuildOptions,
+    couple_widths,
+    model_template,
+    network_samples,
+    random_widths,
+    reference_widths,
+)
 from netadapt.io import atomic_path
 from netadapt.oracles.lut import LatencyTable
 
@@ -99,9 +105,9 @@ def _measured_reductions(result: FidelityResult) -> np.ndarray:
 def reduction_noise_floor(result: FidelityResult) -> dict[str, float]:
     """What the reduction error would be from measurement noise alone, for the resolved neighbours.
 
-    The typical absolute error of a paired reduction is taken from back-to-back reference copies (true reduction 0), scaled
-    to each parent's latency, over that neighbour's measured reduction: the reduction MAPE a perfect predictor
-    would get from this measured side.
+    The typical absolute error of a paired reduction is taken from back-to-back reference copies (true reduction 0),
+    scaled to each parent's latency, over that neighbour's measured reduction: the reduction MAPE a perfect
+    predictor would get from this measured side.
     """
     null = np.abs(np.asarray(result.reference_null_reductions, dtype=float))
     if null.size == 0:

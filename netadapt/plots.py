@@ -55,7 +55,7 @@ def plot_channels(run_dir: str | Path, out: str | Path | None = None) -> Path:
     xs = range(len(rows))
     ax.bar(xs, [r[1] for r in rows], color="#d9d9d9", label="before pruning")
     ax.bar(xs, [r[2] for r in rows], color="#2b6cb0", width=0.6, label="after pruning")
-    for x, (_, before, after) in zip(xs, rows):
+    for x, (_, _, after) in zip(xs, rows):
         ax.text(x, after, str(after), ha="center", va="bottom", fontsize=7)
     ax.set_xticks(list(xs), labels, rotation=60, ha="right", fontsize=8)
     ax.set_ylabel("input channels")

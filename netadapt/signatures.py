@@ -1,7 +1,8 @@
 """Layer signatures: the unit a latency table times, and tracing a model into a list of them.
 
 A signature is what ONNX Runtime executes as one kernel in the exported model: a conv with its BatchNorm folded
-in and its ReLU/ReLU6 fused (`fused="bn+relu6"`; a bias without BatchNorm is `"bias"`), a nearest x2 upsample (`op="resize"`), or an element-wise add
+in and its ReLU/ReLU6 fused (`fused="bn+relu6"`; a bias without BatchNorm is `"bias"`), a nearest x2 upsample
+(`op="resize"`), or an element-wise add
 of two tensors (`op="add"`). Channels, kernel, stride, groups, input H x W and batch identify it. Any other
 op in a traced model is an error: a table that silently skipped it would count it as 0 ms.
 """

@@ -54,7 +54,8 @@ def test_experiments_load(repo_root):
      "netadapt.short_term.stepz: unknown key (allowed under netadapt.short_term: steps, batch_size, lr, momentum, "
      "weight_decay, schedule, step_every, step_gamma, warmup_steps, channels_last, max_grad_norm)"),
     ("resource:\n  threads: 0\n", "resource.threads: must be at least 1, got 0"),
-    ("resource:\n  oracle: flops\n", "resource.oracle: unknown oracle 'flops' (registered: latency, lut, macs, params)"),
+    ("resource:\n  oracle: flops\n",
+     "resource.oracle: unknown oracle 'flops' (registered: latency, lut, macs, params)"),
     ("data:\n  name: nyu\n", "data.root: required with data.name=nyu (the folder holding train/ and val/)"),
     ("data: 3\n", "data: must be a mapping of keys, got 3"),
 ])

@@ -5,8 +5,15 @@ import json
 
 import pytest
 
-from netadapt.build_lut import (axis_points, couple_widths, enumerate_signatures, fit_calibration, model_template,
-                                random_widths, reference_widths)
+from netadapt.build_lut import (
+    axis_points,
+    couple_widths,
+    enumerate_signatures,
+    fit_calibration,
+    model_template,
+    random_widths,
+    reference_widths,
+)
 from netadapt.config import config_from_dict
 from netadapt.errors import ConfigError
 from netadapt.models import create_model

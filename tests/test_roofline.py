@@ -4,8 +4,15 @@ import json
 
 import pytest
 
-from netadapt.oracles.roofline import (CALIBRATION_ROWS, PAPER_TX2_TVM_MS, TX2_CPU, TX2_GPU, calibrate,
-                                       network_signatures, tx2_report)
+from netadapt.oracles.roofline import (
+    CALIBRATION_ROWS,
+    PAPER_TX2_TVM_MS,
+    TX2_CPU,
+    TX2_GPU,
+    calibrate,
+    network_signatures,
+    tx2_report,
+)
 
 
 @pytest.fixture(scope="module")

@@ -11,7 +11,6 @@ import io
 import warnings
 
 import numpy as np
-import onnx
 import torch
 from onnx import TensorProto, helper, numpy_helper
 from torch import nn
