@@ -26,7 +26,7 @@ from netadapt.checkpoint import read_checkpoint, save_checkpoint
 from netadapt.config import RunConfig, dump_config
 from netadapt.errors import ConfigError, RunError
 from netadapt.executors import create_executor
-from netadapt.groups import ChannelGroup, channel_groups, prune_group, pruned_copy
+from netadapt.groups import ChannelGroup, channel_groups, keep_indices, prune_group, pruned_copy
 from netadapt.rundir import RunDir
 from netadapt.schedule import ReductionSchedule
 from netadapt.search import search_width
@@ -100,13 +100,19 @@ def reestimate_batchnorm(model: nn.Module, batches: list[torch.Tensor]) -> None:
 
 
 def restore_pruned(reference: nn.Module, prune_history: list, example: torch.Tensor) -> nn.Module:
-    """The architecture after `prune_history` [(group, width), ...] applied to a copy of `reference`."""
+    """The architecture after `prune_history` [[group, width, kept indices], ...] applied to a copy of `reference`.
+
+    The kept indices matter for the shape only where a group spans several producers (a concatenation): they say
+    how many channels each producer keeps.
+    """
     model = copy.deepcopy(reference)
-    for group_name, width in prune_history:
+    for entry in prune_history:
+        group_name, width = entry[0], int(entry[1])
+        kept = list(entry[2]) if len(entry) > 2 else list(range(width))
         groups = {g.name: g for g in channel_groups(model, example)}
         if group_name not in groups:
             raise RunError(f"cannot restore the pruned network: group {group_name!r} no longer exists")
-        prune_group(model, groups[group_name], list(range(int(width))))
+        prune_group(model, groups[group_name], kept)
     return model
 
 
@@ -224,7 +230,7 @@ class NetAdapt:
         reference_test = self._reference_test_metrics(rd, reference)
 
         history = rd.history()
-        prune_history = [[row["group"], int(row["width"])] for row in history]
+        prune_history = self._prune_history(rd, len(history))
         current = self._load_iteration(rd, reference, prune_history)
         bar = tqdm(total=self.na.max_iterations, initial=len(history), desc="netadapt", disable=not self.progress,
                    dynamic_ncols=True)
@@ -238,9 +244,9 @@ class NetAdapt:
                 if row is None:
                     self._log(f"iteration {iteration}: no group can meet the target; stopping")
                     break
-                current, row = row
+                current, row, kept = row
                 history.append(row)
-                prune_history.append([row["group"], int(row["width"])])
+                prune_history.append([row["group"], int(row["width"]), kept])
                 save_checkpoint(rd.iteration_checkpoint(iteration), current, self.cfg.model,
                                 extra={"prune_history": prune_history, "iteration": iteration})
                 rd.write_history(history)
@@ -278,6 +284,16 @@ class NetAdapt:
 
             write_json_atomic(rd.file("reference.json"), saved)
         return saved
+
+    def _prune_history(self, rd: RunDir, iterations: int) -> list:
+        """What the finished iterations pruned, as stored in the last iteration's checkpoint."""
+        if not iterations:
+            return []
+        history = read_checkpoint(rd.iteration_checkpoint(iterations - 1))["extra"].get("prune_history")
+        if history is None or len(history) != iterations:
+            raise RunError(f"{rd.iteration_checkpoint(iterations - 1)}: does not match history.csv "
+                           f"({iterations} iterations); restore both or start a new run")
+        return [list(entry) for entry in history]
 
     def _load_iteration(self, rd: RunDir, reference: nn.Module, prune_history: list) -> nn.Module:
         if not prune_history:
@@ -339,14 +355,15 @@ class NetAdapt:
         _, group_name, width = best
         chosen = next(p for p in proposals if p.group == group_name and p.width == width)
         payload = read_checkpoint(best_path)
-        model = pruned_copy(current, groups[chosen.group_index], chosen.width)
+        kept = keep_indices(current, groups[chosen.group_index], chosen.width)
+        model = pruned_copy(current, groups[chosen.group_index], kept)
         model.load_state_dict(payload["state_dict"])
         row = {"iteration": iteration, "group": chosen.group, "width": chosen.width,
                "widths": " ".join(str(w) for w in self._widths(model).values()),
                "resource": chosen.resource, "target": target, "score": payload["extra"]["score"],
                "seconds": round(time.perf_counter() - start, 2)}
         row.update({f"val_{k}": v for k, v in payload["extra"]["metrics"].items()})
-        return model, row
+        return model, row, kept
 
     def _best_so_far(self, path: Path, parent: str, iteration: int):
         if not path.is_file():

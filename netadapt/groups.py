@@ -25,6 +25,7 @@ __all__ = [
     "ChannelGroup",
     "channel_groups",
     "channel_importance",
+    "keep_indices",
     "prune_group",
     "pruned_copy",
     "group_widths",
@@ -239,7 +240,8 @@ def channel_importance(model: nn.Module, group: ChannelGroup) -> torch.Tensor:
     return squares.sqrt()
 
 
-def _keep_indices(model: nn.Module, group: ChannelGroup, keep: int | Sequence[int]) -> list[int]:
+def keep_indices(model: nn.Module, group: ChannelGroup, keep: int | Sequence[int]) -> list[int]:
+    """The root channel indices `prune_group` would keep: the `keep` largest by L2 norm, or the given ones."""
     if isinstance(keep, int):
         if not 1 <= keep <= group.width:
             raise ValueError(f"prune_group: keep={keep} is outside 1..{group.width} for group {group.name}")
@@ -273,7 +275,7 @@ def prune_group(model: nn.Module, group: ChannelGroup, keep: int | Sequence[int]
 
     Every coupled layer keeps the same channels. Returns the kept root indices.
     """
-    kept = _keep_indices(model, group, keep)
+    kept = keep_indices(model, group, keep)
     removed = set(range(group.width)) - set(kept)
     if not removed:
         return kept

@@ -214,3 +214,23 @@ def test_screening_fine_tunes_only_the_top_k(tmp_path):
     engine(toy_config(max_iterations=1, initial_reduction=0.05, top_k=1)).run(tmp_path / "run")
     proposals = pd.read_csv(tmp_path / "run" / "proposals.csv")
     assert sorted(proposals["status"]) == ["done", "screened_out"]
+
+
+def test_restore_rebuilds_a_concatenated_group_with_each_producers_share():
+    import copy
+
+    from netadapt import create_model
+    from netadapt.engine import restore_pruned
+    from netadapt.groups import keep_indices, prune_group
+
+    x = torch.randn(1, 3, 64, 64)
+    reference = create_model(config_from_dict({"model": {"skip": "concat"}, "input_size": [64, 64]}))
+    with torch.no_grad():
+        reference.decoder["4"].out_conv.weight.mul_(1e-3)  # the first producer ranks low: the split is uneven
+    pruned = copy.deepcopy(reference)
+    group = {g.name: g for g in channel_groups(pruned, x)}["encoder.1+decoder.4"]
+    kept = keep_indices(pruned, group, 16)
+    prune_group(pruned, group, kept)
+    restored = restore_pruned(reference, [[group.name, 16, kept]], x)
+    restored.load_state_dict(pruned.state_dict())  # same shapes everywhere
+    assert restored.decoder["4"].out_conv.out_channels == pruned.decoder["4"].out_conv.out_channels
