@@ -14,7 +14,7 @@ from dataclasses import dataclass
 import torch
 from torch import nn
 
-__all__ = ["LayerCost", "Complexity", "count_complexity", "count_macs"]
+__all__ = ["LayerCost", "Complexity", "count_complexity"]
 
 COUNTED_TYPES = (nn.Conv2d, nn.ConvTranspose2d, nn.Linear)
 
@@ -96,6 +96,3 @@ def count_complexity(model: nn.Module, input_size: tuple[int, int], in_channels:
         model.train(was_training)
     return Complexity(tuple(records))
 
-
-def count_macs(model: nn.Module, input_size: tuple[int, int]) -> int:
-    return count_complexity(model, input_size).macs

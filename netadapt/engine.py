@@ -23,14 +23,18 @@ from tqdm.auto import tqdm
 
 from netadapt.budget import parse_budget
 from netadapt.checkpoint import read_checkpoint, save_checkpoint
+from netadapt.complexity import count_complexity
 from netadapt.config import RunConfig, dump_config
 from netadapt.errors import ConfigError, RunError
 from netadapt.executors import create_executor
 from netadapt.groups import ChannelGroup, channel_groups, keep_indices, prune_group, pruned_copy
-from netadapt.rundir import RunDir
+from netadapt.io import write_json_atomic
+from netadapt.oracles.latency import LatencyOracle
+from netadapt.rundir import RunDir, read_rows, write_rows
 from netadapt.schedule import ReductionSchedule
 from netadapt.search import search_width
 from netadapt.train import finetune, resolve_device
+from netadapt.uniform import uniformly_pruned
 
 __all__ = ["Proposal", "ProposalOutcome", "NetAdaptResult", "NetAdapt", "score_proposal", "state_hash",
            "restore_pruned", "reestimate_batchnorm"]
@@ -240,7 +244,10 @@ class NetAdapt:
                 resource = float(history[-1]["resource"]) if history else initial
                 if resource <= budget:
                     break
-                row = self._iteration(rd, current, iteration, schedule.target(iteration, resource), resource)
+                # The current network's val score is already known: the reference's, or the kept proposal's.
+                metric = history[-1][f"val_{self.task.metric}"] if history else reference_test["val"][self.task.metric]
+                row = self._iteration(rd, current, iteration, schedule.target(iteration, resource), resource,
+                                      float(metric))
                 if row is None:
                     self._log(f"iteration {iteration}: no group can meet the target; stopping")
                     break
@@ -280,8 +287,6 @@ class NetAdapt:
         if saved is None:
             saved = {"test": self.task.evaluate(reference, "test", device=self.device),
                      "val": self.task.evaluate(reference, "val", device=self.device)}
-            from netadapt.io import write_json_atomic
-
             write_json_atomic(rd.file("reference.json"), saved)
         return saved
 
@@ -304,7 +309,8 @@ class NetAdapt:
         model.load_state_dict(payload["state_dict"])
         return model.to(self.device)
 
-    def _iteration(self, rd: RunDir, current: nn.Module, iteration: int, target: float, resource: float):
+    def _iteration(self, rd: RunDir, current: nn.Module, iteration: int, target: float, resource: float,
+                   current_metric: float):
         start = time.perf_counter()
         groups = channel_groups(current, self.example.to(self.device))
         proposals = self._propose(current, groups, iteration, target)
@@ -314,11 +320,6 @@ class NetAdapt:
         rows = rd.proposals()
         done = {(r["group"], int(r["width"])): r for r in rows
                 if r["iteration"] == iteration and r["parent"] == parent}
-        reference_metric = None
-        if self.na.selection == "accuracy_per_resource":
-            metrics = self.task.evaluate(current, "val", device=self.device)
-            reference_metric = metrics[self.task.metric]
-
         to_run = [p for p in proposals if (p.group, p.width) not in done]
         if self.na.top_k is not None and len(proposals) > self.na.top_k and to_run:
             scores = self._screen(current, groups, proposals)
@@ -328,7 +329,7 @@ class NetAdapt:
             to_run = [p for p in to_run if p in keep]
 
         best_path = rd.best_proposal_checkpoint(iteration)
-        best = self._best_so_far(best_path, parent, iteration)
+        best = self._best_so_far(best_path, parent)
         bar = tqdm(total=len(proposals), initial=len(proposals) - len(to_run), desc=f"iteration {iteration}",
                    leave=False, disable=not self.progress, dynamic_ncols=True)
         try:
@@ -339,7 +340,7 @@ class NetAdapt:
                     self._log(f"iteration {iteration}: proposal {proposal.group}@{proposal.width} failed: {outcome}")
                 else:
                     score = score_proposal(outcome.metrics, self.task.metric, self.higher_is_better,
-                                           self.na.selection, reference_metric, resource, proposal.resource)
+                                           self.na.selection, current_metric, resource, proposal.resource)
                     if best is None or score > best[0]:
                         best = (score, proposal.group, proposal.width)
                         save_checkpoint(best_path, outcome.model, self.cfg.model,
@@ -365,7 +366,7 @@ class NetAdapt:
         row.update({f"val_{k}": v for k, v in payload["extra"]["metrics"].items()})
         return model, row, kept
 
-    def _best_so_far(self, path: Path, parent: str, iteration: int):
+    def _best_so_far(self, path: Path, parent: str):
         if not path.is_file():
             return None
         extra = read_checkpoint(path).get("extra", {})
@@ -383,8 +384,6 @@ class NetAdapt:
 
     def _measured_latency(self, reference: nn.Module, final: nn.Module) -> tuple[float, float]:
         """Reference and final network timed end to end, interleaved, under the configured runtime and threads."""
-        from netadapt.oracles.latency import LatencyOracle
-
         r = self.cfg.resource
         timer = LatencyOracle(tuple(self.cfg.input_size), backend=r.backend, device=r.device, threads=r.threads,
                               warmup=r.warmup, repeats=r.repeats)
@@ -393,9 +392,6 @@ class NetAdapt:
 
     def _uniform_baseline(self, rd: RunDir, reference: nn.Module) -> list[dict]:
         """Uniformly scaled networks, each given one short-term fine-tune, scored on val (for the trajectory)."""
-        from netadapt.rundir import read_rows, write_rows
-        from netadapt.uniform import uniformly_pruned
-
         path = rd.file("baseline.csv")
         rows = read_rows(path)
         done = {float(r["scale"]) for r in rows}
@@ -433,8 +429,6 @@ class NetAdapt:
         export_onnx_file(current.cpu(), tuple(self.cfg.input_size), rd.file("final.onnx"))
         current.to(self.device)
         widths = self._widths(current)
-        from netadapt.complexity import count_complexity
-
         before = count_complexity(reference, tuple(self.cfg.input_size)).layers
         after = {layer.name: layer for layer in count_complexity(current, tuple(self.cfg.input_size)).layers}
         layers = [{"name": b.name, "type": b.type, "depthwise": _is_depthwise(reference, b.name),
@@ -454,7 +448,5 @@ class NetAdapt:
             "val_before": reference_test["val"], "uniform_baseline": baseline,
             "latency_before_ms": latency[0], "latency_after_ms": latency[1],
         }
-        from netadapt.io import write_json_atomic
-
         write_json_atomic(rd.file("summary.json"), summary)
         return summary

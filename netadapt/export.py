@@ -26,15 +26,13 @@ def export_checkpoint(checkpoint: str | Path, onnx_path: str | Path) -> Path:
     from netadapt.config import config_from_dict
     from netadapt.errors import ModelError
     from netadapt.models import create_model
+    from netadapt.reference import model_config_of_checkpoint
 
     payload = read_checkpoint(checkpoint)
-    model_section = {k: v for k, v in payload["model"].items() if v is not None}
     extra = payload.get("extra", {})
     if payload.get("widths") is None and extra.get("prune_history"):
         raise ModelError(f"{checkpoint}: this model has no widths manifest, so its pruned shape cannot be rebuilt "
                          f"from the file alone; export it from Python with netadapt.export.export_onnx_file")
     input_size = list(extra.get("input_size", [224, 224]))
-    cfg = config_from_dict({"model": model_section, "input_size": input_size})
-    model = create_model(cfg)
-    model.load_state_dict(payload["state_dict"])
-    return export_onnx_file(model, tuple(input_size), onnx_path)
+    cfg = model_config_of_checkpoint(config_from_dict({"input_size": input_size}), checkpoint)
+    return export_onnx_file(create_model(cfg), tuple(input_size), onnx_path)

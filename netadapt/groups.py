@@ -28,7 +28,6 @@ __all__ = [
     "keep_indices",
     "prune_group",
     "pruned_copy",
-    "group_widths",
     "register_channel_rule",
     "UnsupportedOpError",
 ]
@@ -297,7 +296,3 @@ def pruned_copy(model: nn.Module, group: ChannelGroup, keep: int | Sequence[int]
     prune_group(clone, group, keep)
     return clone
 
-
-def group_widths(groups: Sequence[ChannelGroup]) -> dict[str, int]:
-    """The widths manifest of any model: group name -> width."""
-    return {g.name: g.width for g in groups}

@@ -108,7 +108,7 @@ def load_run_models(run_dir: Path):
     from netadapt.tasks import create_task
 
     cfg = load_config(run_dir / "config.yaml")
-    reference = create_model(dataclass_replace_checkpoint(cfg))
+    reference = create_model(_without_checkpoint(cfg))
     reference.load_state_dict(read_checkpoint(run_dir / "checkpoints" / "reference.pt")["state_dict"])
     final_payload = read_checkpoint(run_dir / "final.pt")
     example = torch.zeros(1, 3, *cfg.input_size)
@@ -117,7 +117,7 @@ def load_run_models(run_dir: Path):
     return cfg, create_task(cfg), reference.eval(), final.eval()
 
 
-def dataclass_replace_checkpoint(cfg):
+def _without_checkpoint(cfg):
     """The config without model.checkpoint: the run directory's own checkpoints are loaded instead."""
     import dataclasses
 

@@ -234,3 +234,12 @@ def test_restore_rebuilds_a_concatenated_group_with_each_producers_share():
     restored = restore_pruned(reference, [[group.name, 16, kept]], x)
     restored.load_state_dict(pruned.state_dict())  # same shapes everywhere
     assert restored.decoder["4"].out_conv.out_channels == pruned.decoder["4"].out_conv.out_channels
+
+
+def test_accuracy_per_resource_selection_runs_and_keeps_the_best_score(tmp_path):
+    engine(toy_config(max_iterations=2, initial_reduction=0.05, selection="accuracy_per_resource")).run(tmp_path / "r")
+    proposals = pd.read_csv(tmp_path / "r" / "proposals.csv")
+    history = pd.read_csv(tmp_path / "r" / "history.csv")
+    for it, row in history.iterrows():
+        best = proposals[proposals["iteration"] == it].sort_values("score").iloc[-1]
+        assert (row["group"], row["width"]) == (best["group"], best["width"])
