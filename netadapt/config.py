@@ -24,6 +24,7 @@ __all__ = [
     "TaskConfig",
     "TrainConfig",
     "NetAdaptConfig",
+    "ExecutorConfig",
     "RunConfig",
     "load_config",
     "config_from_dict",
@@ -34,11 +35,16 @@ __all__ = [
 
 @dataclass(frozen=True)
 class ModelConfig:
-    """`model:`; `options` holds the registered model's own keys (flattened into `model:` in YAML)."""
+    """`model:`; `options` holds the registered model's own keys (flattened into `model:` in YAML).
+
+    `factory: "package.module:function"` builds a user model instead of a registered one: netadapt imports that
+    module and calls `function(run_config)`, i.e. it runs that code. `name` is then only a label.
+    """
 
     name: str = "fastdepth"
     widths: tuple[int, ...] | None = None
     checkpoint: str | None = None
+    factory: str | None = None
     options: Any = field(default=None, metadata={"flatten": True})
 
 
@@ -81,10 +87,15 @@ class ResourceConfig:
 
 @dataclass(frozen=True)
 class TaskConfig:
-    """`task:` what the network is trained and scored on; `metric` is the one NetAdapt maximises."""
+    """`task:` what the network is trained and scored on; `metric` is the one NetAdapt maximises.
+
+    `factory: "package.module:function"` builds a user task (`function(run_config) -> Task`) instead of a
+    registered one; like `model.factory` it runs that code.
+    """
 
     name: str = "depth"
     metric: str = "delta1"
+    factory: str | None = None
 
 
 @dataclass(frozen=True)
@@ -123,6 +134,24 @@ class NetAdaptConfig:
 
 
 @dataclass(frozen=True)
+class ExecutorConfig:
+    """`executor:` where the proposals of an iteration are fine-tuned and evaluated.
+
+    `sequential` (default) runs them one after another in this process. `ray` submits each as a Ray task:
+    `address` null starts a local Ray instance, `auto` or `HOST:PORT` joins a cluster; `num_cpus`/`num_gpus` are
+    the resources of one proposal (its torch thread count is `num_cpus`); a task that dies or runs past
+    `timeout_s` is retried up to `max_retries` times, then recorded as a failed proposal.
+    """
+
+    name: str = "sequential"
+    address: str | None = None
+    num_cpus: int = field(default=1, metadata={"min": 1})
+    num_gpus: float = field(default=0.0, metadata={"min": 0})
+    timeout_s: float | None = field(default=None, metadata={"min": 0, "min_exclusive": True})
+    max_retries: int = field(default=2, metadata={"min": 0})
+
+
+@dataclass(frozen=True)
 class RunConfig:
     """The whole run: one experiments/*.yaml file after overrides."""
 
@@ -136,9 +165,11 @@ class RunConfig:
     task: TaskConfig = field(default_factory=TaskConfig)
     pretrain: TrainConfig = field(default_factory=TrainConfig)
     netadapt: NetAdaptConfig = field(default_factory=NetAdaptConfig)
+    executor: ExecutorConfig = field(default_factory=ExecutorConfig)
 
 
 _MODEL_COMMON_KEYS = ("name", "widths", "checkpoint")
+_FACTORY_MODEL_KEYS = ("name", "factory", "checkpoint")
 
 
 def _model_from_dict(raw: Any) -> ModelConfig:
@@ -148,6 +179,9 @@ def _model_from_dict(raw: Any) -> ModelConfig:
         raw = {}
     if not isinstance(raw, dict):
         raise ConfigError(f"model: must be a mapping of keys, got {raw!r}")
+    if raw.get("factory") is not None:
+        return _factory_model_from_dict(raw)
+    raw = {k: v for k, v in raw.items() if k != "factory"}  # `factory: null`, as a dumped config has it
     name = raw.get("name", ModelConfig.name)
     if not isinstance(name, str):
         raise ConfigError(f"model.name: must be a string, got {name!r}")
@@ -160,6 +194,22 @@ def _model_from_dict(raw: Any) -> ModelConfig:
     common = from_dict(ModelConfig, {k: raw[k] for k in ("widths", "checkpoint") if k in raw}, "model")
     options = from_dict(spec.options, {k: v for k, v in raw.items() if k in option_keys}, "model")
     return dataclasses.replace(common, name=name, options=options)
+
+
+def _factory_model_from_dict(raw: dict) -> ModelConfig:
+    """`model.factory` set: a user model, whose own options live in the user's code, not in `model:`."""
+    from netadapt.factory import check_factory_spec
+
+    for key in raw:
+        if key not in _FACTORY_MODEL_KEYS:
+            raise ConfigError(f"model.{key}: unknown key with model.factory (allowed: {', '.join(_FACTORY_MODEL_KEYS)};"
+                              " the factory's own settings belong in its code)")
+    cfg = from_dict(ModelConfig, {k: raw[k] for k in ("factory", "checkpoint") if k in raw}, "model")
+    check_factory_spec(cfg.factory, "model.factory")
+    name = raw.get("name") or cfg.factory.rsplit(":", 1)[-1]
+    if not isinstance(name, str):
+        raise ConfigError(f"model.name: must be a string, got {name!r}")
+    return dataclasses.replace(cfg, name=name)
 
 
 def config_from_dict(raw: Any, source: str = "config") -> RunConfig:
@@ -176,22 +226,34 @@ def config_from_dict(raw: Any, source: str = "config") -> RunConfig:
 
 
 def _check_cross_keys(cfg: RunConfig) -> None:
+    from netadapt.executors import list_executors
+    from netadapt.factory import check_factory_spec
     from netadapt.models import get_model_spec
     from netadapt.oracles import list_oracles
-
-    spec = get_model_spec(cfg.model.name)
-    if spec.check is not None:
-        spec.check(cfg.model.options, cfg.model.widths, cfg.input_size)
     from netadapt.tasks import get_task_spec
 
-    spec_task = get_task_spec(cfg.task.name)
-    if cfg.task.metric not in spec_task.metrics:
-        raise ConfigError(f"task.metric: unknown metric {cfg.task.metric!r} for task {cfg.task.name} "
-                          f"(allowed: {', '.join(spec_task.metrics)})")
+    if cfg.model.factory is None:
+        spec = get_model_spec(cfg.model.name)
+        if spec.check is not None:
+            spec.check(cfg.model.options, cfg.model.widths, cfg.input_size)
+    if cfg.task.factory is not None:
+        check_factory_spec(cfg.task.factory, "task.factory")
+    else:
+        _check_task_metric(cfg, get_task_spec(cfg.task.name))
     if cfg.resource.oracle not in list_oracles():
         raise ConfigError(
             f"resource.oracle: unknown oracle {cfg.resource.oracle!r} (registered: {', '.join(list_oracles())})"
         )
+    if cfg.executor.name not in list_executors():
+        raise ConfigError(
+            f"executor.name: unknown executor {cfg.executor.name!r} (registered: {', '.join(list_executors())})"
+        )
+
+
+def _check_task_metric(cfg: RunConfig, spec_task) -> None:
+    if cfg.task.metric not in spec_task.metrics:
+        raise ConfigError(f"task.metric: unknown metric {cfg.task.metric!r} for task {cfg.task.name} "
+                          f"(allowed: {', '.join(spec_task.metrics)})")
 
 
 def apply_overrides(raw: dict, overrides: list[str] | None) -> dict:

@@ -6,7 +6,7 @@ from typing import Any, Callable, Iterable, Iterator, Protocol
 
 from netadapt.registry import Registry
 
-__all__ = ["Executor", "SequentialExecutor", "register_executor", "create_executor"]
+__all__ = ["Executor", "SequentialExecutor", "register_executor", "list_executors", "create_executor"]
 
 
 class Executor(Protocol):
@@ -34,6 +34,11 @@ EXECUTORS.add("sequential", lambda cfg: SequentialExecutor())
 
 def register_executor(name: str, factory: Callable[[Any], Executor]) -> None:
     EXECUTORS.add(name, factory)
+
+
+def list_executors() -> list[str]:
+    """Names of every registered executor, built-in and from entry points."""
+    return EXECUTORS.names()
 
 
 def create_executor(cfg: Any) -> Executor:

@@ -48,7 +48,7 @@ WIDTHS = "[16, 56, 88, 120, 144, 256, 408, 376, 272, 288, 296, 328, 480, 512, 20
     ("{}", ["model.decoder=bilinear"],
      "model.decoder: unknown value 'bilinear' (allowed: nnconv5, upconv, upproj, deconv5)"),
     ("modle: {}\n", [], "modle: unknown key (allowed under the top level: name, seed, device, input_size, model, "
-                        "data, resource, task, pretrain, netadapt)"),
+                        "data, resource, task, pretrain, netadapt, executor)"),
     (f"model:\n  widths: {WIDTHS}\n", [],
      "model.widths: skip-add joins encoder block 1 to decoder block 4, so widths[1] and widths[17] must be equal, "
      "got 56 and 64"),

@@ -37,7 +37,7 @@ def test_experiments_load(repo_root):
      "model.encodr: unknown key (allowed under model for fastdepth: name, widths, checkpoint, encoder, decoder, "
      "depthwise, skip)"),
     ("sed: 1\n", "sed: unknown key (allowed under the top level: name, seed, device, input_size, model, data, "
-                 "resource, task, pretrain, netadapt)"),
+                 "resource, task, pretrain, netadapt, executor)"),
     ("resource:\n  budgett: 0.5\n",
      "resource.budgett: unknown key (allowed under resource: oracle, table, backend, device, threads, budget, "
      "warmup, repeats)"),

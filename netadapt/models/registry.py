@@ -58,10 +58,28 @@ def create_model(cfg: Any):
 
     model_cfg = getattr(cfg, "model", cfg)
     input_size = tuple(getattr(cfg, "input_size", (224, 224)))
-    spec = get_model_spec(model_cfg.name)
-    if spec.check is not None:
-        spec.check(model_cfg.options, model_cfg.widths, input_size)
-    model = spec.build(model_cfg.options, model_cfg.widths, input_size)
+    if model_cfg.factory is not None:
+        model = _build_from_factory(cfg, model_cfg)
+    else:
+        spec = get_model_spec(model_cfg.name)
+        if spec.check is not None:
+            spec.check(model_cfg.options, model_cfg.widths, input_size)
+        model = spec.build(model_cfg.options, model_cfg.widths, input_size)
     if model_cfg.checkpoint:
         load_checkpoint_into(model, model_cfg.checkpoint, model_cfg)
+    return model
+
+
+def _build_from_factory(cfg: Any, model_cfg: Any):
+    """`model.factory`: import the user's function and call it with the run config (this runs the user's code)."""
+    from torch import nn
+
+    from netadapt.config import RunConfig
+    from netadapt.errors import ModelError
+    from netadapt.factory import import_factory
+
+    run_cfg = cfg if isinstance(cfg, RunConfig) else RunConfig(model=model_cfg)
+    model = import_factory(model_cfg.factory, "model.factory")(run_cfg)
+    if not isinstance(model, nn.Module):
+        raise ModelError(f"model.factory: {model_cfg.factory} returned {type(model).__name__}, not a torch nn.Module")
     return model

@@ -64,5 +64,15 @@ def get_task_spec(name: str) -> TaskSpec:
 
 
 def create_task(cfg: Any) -> Task:
-    """The task a run config names in `task.name`."""
-    return get_task_spec(cfg.task.name).factory(cfg)
+    """The task a run config names in `task.name`, or the one `task.factory` builds (running the user's code)."""
+    if getattr(cfg.task, "factory", None) is None:
+        return get_task_spec(cfg.task.name).factory(cfg)
+    from netadapt.errors import ConfigError
+    from netadapt.factory import import_factory
+
+    task = import_factory(cfg.task.factory, "task.factory")(cfg)
+    missing = [m for m in ("dataset", "loss", "evaluate") if not callable(getattr(task, m, None))]
+    if missing:
+        raise ConfigError(f"task.factory: {cfg.task.factory} returned {type(task).__name__}, which lacks the Task "
+                          f"method(s) {', '.join(missing)} (see netadapt.Task)")
+    return task
