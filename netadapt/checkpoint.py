@@ -1,10 +1,19 @@
 """Checkpoints: a format tag, the model config, the widths manifest and a state_dict; nothing pickled.
 
-Always written atomically and read with `torch.load(..., weights_only=True)`.
+Always written atomically and read with `torch.load(..., weights_only=True)`. Each checkpoint carries
+`checksum`: "sha256:HEX" over its whole content (tensors by dtype, shape and bytes; everything else by type and
+value), checked on every read, so a truncated, damaged or edited file is a ModelError naming it. A file holding
+pickled Python objects (a saved nn.Module, a custom class) is refused, never unpickled. Checkpoints written before
+checksums existed have none and load as before, unverified.
 """
 
 from __future__ import annotations
 
+import hashlib
+import io
+import pickle
+import re
+import zipfile
 from pathlib import Path
 from typing import Any
 
@@ -12,12 +21,45 @@ import torch
 from torch import nn
 
 from netadapt.errors import ModelError
-from netadapt.io import atomic_path
+from netadapt.io import write_bytes_atomic
 from netadapt.schema import to_dict
 
-__all__ = ["CHECKPOINT_FORMAT", "save_checkpoint", "read_checkpoint", "load_checkpoint_into", "model_widths"]
+__all__ = ["CHECKPOINT_FORMAT", "save_checkpoint", "read_checkpoint", "load_checkpoint_into", "model_widths",
+           "payload_checksum"]
 
 CHECKPOINT_FORMAT = "netadapt-checkpoint/1"
+_GLOBAL = re.compile(r"GLOBAL ([\w.]+)")
+_FIX = "restore it from a copy (in a run directory, docs/long-runs.md says how to rewind past it)"
+
+
+def _feed(digest: "hashlib._Hash", obj: Any) -> None:
+    if isinstance(obj, torch.Tensor):
+        t = obj.detach().cpu().contiguous()
+        digest.update(f"T{t.dtype}{list(t.shape)}:".encode())
+        digest.update(t.reshape(-1).view(torch.uint8).numpy().data)
+    elif isinstance(obj, dict):
+        digest.update(b"{%d:" % len(obj))
+        for key, value in obj.items():
+            _feed(digest, key)
+            _feed(digest, value)
+        digest.update(b"}")
+    elif isinstance(obj, (list, tuple)):
+        digest.update(b"[%d:" % len(obj))
+        for value in obj:
+            _feed(digest, value)
+        digest.update(b"]")
+    elif obj is None or isinstance(obj, (bool, int, float, str)):
+        digest.update(f"{type(obj).__name__}:{obj!r};".encode())
+    else:
+        raise ModelError(f"checkpoint: cannot store a {type(obj).__name__} ({obj!r:.60}); checkpoints hold only "
+                         f"tensors, numbers, strings, lists and dicts")
+
+
+def payload_checksum(payload: dict) -> str:
+    """"sha256:HEX" of a checkpoint's content, its `checksum` entry left out."""
+    digest = hashlib.sha256()
+    _feed(digest, {k: v for k, v in payload.items() if k != "checksum"})
+    return "sha256:" + digest.hexdigest()
 
 
 def model_widths(model: nn.Module) -> list[int] | None:
@@ -38,26 +80,48 @@ def save_checkpoint(path: str | Path, model: nn.Module, model_cfg: Any, extra: d
         "state_dict": {k: v.detach().cpu() for k, v in model.state_dict().items()},
         "extra": dict(extra or {}),
     }
-    with atomic_path(path) as tmp:
-        torch.save(payload, tmp)
+    payload["checksum"] = payload_checksum(payload)
+    buffer = io.BytesIO()
+    torch.save(payload, buffer)  # in memory first, so a full disk is an OSError from our writer, not torch's
+    write_bytes_atomic(path, buffer.getvalue())
 
 
 def read_checkpoint(path: str | Path) -> dict:
-    """Load and check a checkpoint file; anything that is not a netadapt checkpoint is a ModelError."""
+    """Load and check a checkpoint file; anything that is not an intact netadapt checkpoint is a ModelError."""
     path = Path(path)
     if not path.is_file():
         raise ModelError(f"{path}: checkpoint not found")
     try:
         payload = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as err:  # torch raises many types for corrupt or pickled files
-        reason = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
-        raise ModelError(f"{path}: not a loadable netadapt checkpoint ({reason[:200]})") from None
+    except pickle.UnpicklingError as err:
+        found = _GLOBAL.search(str(err))
+        what = f"a pickled {found.group(1)} object" if found else "pickled Python objects"
+        raise ModelError(f"{path}: refused: the file holds {what}, and netadapt never unpickles code from a file "
+                         f"(only tensors, numbers, strings, lists and dicts); save the model's state_dict with "
+                         f"netadapt.checkpoint.save_checkpoint from a Python session you trust") from None
+    except Exception as err:  # torch raises many types for truncated or corrupt files
+        raise ModelError(f"{path}: unreadable checkpoint: the file is truncated or damaged ({_reason(err, path)}); "
+                         f"{_FIX}") from None
     if not isinstance(payload, dict) or payload.get("format") != CHECKPOINT_FORMAT:
         raise ModelError(f"{path}: not a netadapt checkpoint (expected format tag {CHECKPOINT_FORMAT!r})")
     for key in ("model", "state_dict"):
         if key not in payload:
             raise ModelError(f"{path}: checkpoint lacks its {key!r} entry")
+    stored = payload.get("checksum")
+    if stored is not None and stored != payload_checksum(payload):
+        raise ModelError(f"{path}: checksum mismatch: the checkpoint was changed or damaged after it was written; "
+                         f"{_FIX}")
     return payload
+
+
+def _reason(err: Exception, path: Path) -> str:
+    if isinstance(err, EOFError):
+        return "empty file" if path.stat().st_size == 0 else "unexpected end of file"
+    if not zipfile.is_zipfile(path):
+        return f"not a complete zip archive, {path.stat().st_size} bytes"
+    text = str(err).strip()
+    first = re.split(r"(?<=[.:])\s", text, maxsplit=1)[0] if text else type(err).__name__
+    return first[:160].rstrip(".:")
 
 
 def load_checkpoint_into(model: nn.Module, path: str | Path, model_cfg: Any | None = None) -> dict:

@@ -1,14 +1,21 @@
-"""The `netadapt` command line. Errors are one line on stderr; exit 2 for bad input, 1 for a failed run."""
+"""The `netadapt` command line. Errors are one line on stderr; exit 2 for bad input, 1 for a failed run.
+
+SIGINT and SIGTERM stop a command cleanly (exit 128 + the signal number: 130, 143); `netadapt run` then says
+how to resume. `netadapt run` holds its run directory's lock (run.lock) while it runs.
+"""
 
 from __future__ import annotations
 
 import argparse
 import json
+import shlex
 import sys
+from pathlib import Path
 from typing import Callable
 
 from netadapt import __version__
 from netadapt.errors import NetadaptError
+from netadapt.interrupt import exit_code, handle_signals
 
 __all__ = ["main", "build_parser"]
 
@@ -101,13 +108,41 @@ def _cmd_build_lut(args: argparse.Namespace) -> int:
     return 0
 
 
+def _resume_command(args: argparse.Namespace, out: Path) -> str:
+    argv = ["netadapt", "run", args.config, "--out", str(out), "--resume"]
+    argv += [part for item in args.overrides for part in ("--set", item)]
+    return " ".join(shlex.quote(part) for part in argv)
+
+
 def _cmd_run(args: argparse.Namespace) -> int:
     from netadapt.config import load_config
+    from netadapt.io import WriteFailed
+    from netadapt.lock import RunLock
     from netadapt.run import format_summary, run_experiment
 
     cfg = load_config(args.config, args.overrides)
-    out = args.out or f"runs/{cfg.name}"
-    result = run_experiment(cfg, out, resume=args.resume, force=args.force)
+    out = Path(args.out or f"runs/{cfg.name}")
+    created = not out.exists()
+    lock = RunLock(out)
+    try:
+        with lock:
+            if lock.taken_over is not None:
+                print(f"netadapt: note: took over the lock of {lock.taken_over.describe()}, which is no longer "
+                      f"running", file=sys.stderr)
+            result = run_experiment(cfg, out, resume=args.resume, force=args.force)
+    except KeyboardInterrupt as err:
+        by = f" by {err.signal_name}" if hasattr(err, "signal_name") else ""
+        if (out / "config.yaml").is_file():
+            print(f"netadapt: interrupted{by}; the run stopped cleanly, resume it with: "
+                  f"{_resume_command(args, out)}", file=sys.stderr)
+        else:
+            print(f"netadapt: interrupted{by} before the run started; nothing to resume", file=sys.stderr)
+        return exit_code(err)
+    except WriteFailed as err:
+        raise WriteFailed(f"{err} (resume with: {_resume_command(args, out)})", err.errno) from None
+    finally:
+        if created and out.is_dir() and not any(out.iterdir()):
+            out.rmdir()  # refused before writing anything: leave no empty directory behind
     print(format_summary(result.summary, out))
     return 0
 
@@ -198,15 +233,17 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     func: Callable[[argparse.Namespace], int] = args.func
     try:
-        return func(args)
+        with handle_signals():
+            return func(args)
     except NetadaptError as err:
         if args.debug:
             raise
         print(f"netadapt: error: {err}", file=sys.stderr)
         return err.exit_code
-    except KeyboardInterrupt:
-        print("netadapt: interrupted", file=sys.stderr)
-        return 130
+    except KeyboardInterrupt as err:
+        by = f" by {err.signal_name}" if hasattr(err, "signal_name") else ""
+        print(f"netadapt: interrupted{by}", file=sys.stderr)
+        return exit_code(err)
 
 
 if __name__ == "__main__":

@@ -17,6 +17,7 @@ import csv
 import dataclasses
 import io
 import json
+import math
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Iterable
@@ -100,6 +101,9 @@ class TableMeta:
 
     @classmethod
     def from_json(cls, raw: dict, source: str) -> "TableMeta":
+        if not isinstance(raw, dict):
+            raise ConfigError(f"{source}: expected a JSON object of table metadata, found {type(raw).__name__}; "
+                              f"rebuild the table with netadapt build-lut")
         if raw.get("schema_version") != SCHEMA_VERSION:
             raise ConfigError(f"{source}: schema_version: expected {SCHEMA_VERSION}, found "
                               f"{raw.get('schema_version')!r}; rebuild the table with netadapt build-lut")
@@ -108,6 +112,7 @@ class TableMeta:
                    if k not in raw]
         if missing:
             raise ConfigError(f"{source}: missing metadata keys {missing}; rebuild the table with netadapt build-lut")
+        _check_meta(raw, source)
         values = {k: v for k, v in raw.items() if k in known}
         values["input_size"] = tuple(int(v) for v in raw["input_size"])
         values["calibration"] = Calibration(**raw.get("calibration") or {})
@@ -115,6 +120,97 @@ class TableMeta:
             raise ConfigError(f"{source}: signature_clock: expected 'wall' or 'kernel', found "
                               f"{values['signature_clock']!r}; rebuild the table with netadapt build-lut")
         return cls(**values)
+
+
+# Load-time checks. Tables are not checksummed: a hand-edited table (a row re-measured, a calibration refitted)
+# is legitimate as long as it is valid data, and these checks make anything else an error naming file and line.
+_META_TYPES = {"name": str, "backend": str, "backend_version": str, "device": str, "threads": int, "batch": int,
+               "granularity": int, "align": int, "method": str, "how": str, "date": str, "machine": str,
+               "model": str, "build_seconds": float, "measurement": dict, "signature_clock": str}
+_POSITIVE = ("batch", "granularity", "align")  # threads may be 0: a GPU table has no thread count
+_CALIBRATION_KEYS = {"intercept_ms", "scale", "fitted_on", "fit_mape"}
+
+
+def _is_number(value: Any) -> bool:
+    return isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
+
+
+def _check_meta(raw: dict, source: str) -> None:
+    def bad(key: str, wanted: str) -> ConfigError:
+        return ConfigError(f"{source}: {key}: expected {wanted}, found {raw_get(key)!r}; fix the value or rebuild "
+                           f"the table with netadapt build-lut")
+
+    def raw_get(key: str) -> Any:
+        node: Any = raw
+        for part in key.split("."):
+            node = node.get(part) if isinstance(node, dict) else None
+        return node
+
+    for key, kind in _META_TYPES.items():
+        if key not in raw or (raw[key] is None and kind is float):
+            continue
+        value = raw[key]
+        if kind is int and (not isinstance(value, int) or isinstance(value, bool)):
+            raise bad(key, "an integer")
+        if kind is float and not _is_number(value):
+            raise bad(key, "a number or null")
+        if kind in (str, dict) and not isinstance(value, kind):
+            raise bad(key, "a string" if kind is str else "a JSON object")
+        if key in _POSITIVE and value < 1:
+            raise bad(key, "an integer of at least 1")
+        if key == "threads" and value < 0:
+            raise bad(key, "a non-negative integer")
+    size = raw["input_size"]
+    if (not isinstance(size, list) or len(size) != 2
+            or not all(isinstance(v, int) and not isinstance(v, bool) and v >= 1 for v in size)):
+        raise bad("input_size", "[H, W], two positive integers")
+    calibration = raw.get("calibration")
+    if calibration is None:
+        return
+    if not isinstance(calibration, dict):
+        raise bad("calibration", "a JSON object")
+    unknown = sorted(set(calibration) - _CALIBRATION_KEYS)
+    if unknown:
+        raise ConfigError(f"{source}: calibration.{unknown[0]}: unknown key (allowed: "
+                          f"{', '.join(sorted(_CALIBRATION_KEYS))}); fix it or rebuild the table with netadapt "
+                          f"build-lut")
+    if "intercept_ms" in calibration and not _is_number(calibration["intercept_ms"]):
+        raise bad("calibration.intercept_ms", "a number")
+    scale = calibration.get("scale", {})
+    if not isinstance(scale, dict) or not all(isinstance(k, str) and _is_number(v) for k, v in scale.items()):
+        raise bad("calibration.scale", "an object of kind: number")
+    fitted_on = calibration.get("fitted_on", 0)
+    if not isinstance(fitted_on, int) or isinstance(fitted_on, bool) or fitted_on < 0:
+        raise bad("calibration.fitted_on", "a non-negative integer")
+    if calibration.get("fit_mape") is not None and not _is_number(calibration["fit_mape"]):
+        raise bad("calibration.fit_mape", "a number or null")
+
+
+def _entry_from_row(row: dict, where: str) -> TableEntry:
+    """One CSV row as a TableEntry; a value of the wrong type or range is a ConfigError naming the line."""
+    if None in row:
+        raise ConfigError(f"{where}: malformed row (more fields than the header)")
+    try:
+        entry = TableEntry(LayerSignature.from_row(row), float(row["median_ms"]), float(row["p10_ms"]),
+                           float(row["p90_ms"]), int(row["repeats"]))
+    except (TypeError, ValueError) as err:
+        raise ConfigError(f"{where}: malformed row ({err})") from None
+    sig = entry.signature
+    small = [f for f in SIGNATURE_FIELDS if f not in ("op", "fused") and getattr(sig, f) < 1]
+    if small:
+        raise ConfigError(f"{where}: malformed row ({small[0]} must be at least 1, found {getattr(sig, small[0])})")
+    if not sig.op:
+        raise ConfigError(f"{where}: malformed row (empty op)")
+    times = (entry.p10_ms, entry.median_ms, entry.p90_ms)
+    if not all(math.isfinite(t) and t >= 0 for t in times):
+        raise ConfigError(f"{where}: malformed row (times must be finite and non-negative, found p10 "
+                          f"{entry.p10_ms}, median {entry.median_ms}, p90 {entry.p90_ms})")
+    if not entry.p10_ms <= entry.median_ms <= entry.p90_ms:
+        raise ConfigError(f"{where}: malformed row (expected p10 <= median <= p90, found {entry.p10_ms}, "
+                          f"{entry.median_ms}, {entry.p90_ms})")
+    if entry.repeats < 0:
+        raise ConfigError(f"{where}: malformed row (repeats must be at least 0, found {entry.repeats})")
+    return entry
 
 
 def table_paths(path: str | Path) -> tuple[Path, Path]:
@@ -224,22 +320,33 @@ class LatencyTable:
                                   f"--out {csv_path}")
         try:
             raw = json.loads(json_path.read_text(encoding="utf-8"))
-        except json.JSONDecodeError as err:
+        except (ValueError, RecursionError) as err:  # JSONDecodeError, UnicodeDecodeError, nesting too deep
             raise ConfigError(f"{json_path}: malformed JSON ({err})") from None
         meta = TableMeta.from_json(raw, str(json_path))
-        entries = []
-        with open(csv_path, newline="", encoding="utf-8") as fh:
-            reader = csv.DictReader(fh)
+        try:
+            text = csv_path.read_bytes().decode("utf-8")
+        except UnicodeDecodeError:
+            raise ConfigError(f"{csv_path}: not UTF-8 text; rebuild the table with netadapt build-lut") from None
+        entries, lines = [], {}
+        try:
+            reader = csv.DictReader(io.StringIO(text, newline=""))
             wanted = set(SIGNATURE_FIELDS + TIMING_FIELDS)
             if reader.fieldnames is None or not wanted <= set(reader.fieldnames):
                 raise ConfigError(f"{csv_path}: expected columns {list(SIGNATURE_FIELDS + TIMING_FIELDS)}, found "
                                   f"{reader.fieldnames}")
-            for line, row in enumerate(reader, start=2):
-                try:
-                    entries.append(TableEntry(LayerSignature.from_row(row), float(row["median_ms"]),
-                                              float(row["p10_ms"]), float(row["p90_ms"]), int(row["repeats"])))
-                except (TypeError, ValueError) as err:
-                    raise ConfigError(f"{csv_path}:{line}: malformed row ({err})") from None
+            for row in reader:
+                line = reader.line_num
+                entry = _entry_from_row(row, f"{csv_path}:{line}")
+                if entry.signature in lines:
+                    raise ConfigError(f"{csv_path}:{line}: {entry.signature.label()} is already on line "
+                                      f"{lines[entry.signature]}; keep one of the two rows")
+                lines[entry.signature] = line
+                entries.append(entry)
+        except csv.Error as err:
+            raise ConfigError(f"{csv_path}: unreadable CSV ({err}); rebuild the table with netadapt build-lut"
+                              ) from None
+        if not entries:
+            raise ConfigError(f"{csv_path}: the table has no rows; rebuild it with netadapt build-lut")
         return cls(meta, entries, source=str(csv_path))
 
     # ---- checking --------------------------------------------------------------------------------------------
