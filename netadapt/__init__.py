@@ -2,7 +2,8 @@
 
 __version__ = "0.1.0"
 
-from netadapt.config import RunConfig, dump_config, load_config  # noqa: E402
+from netadapt.build_lut import build_lut  # noqa: E402
+from netadapt.config import RunConfig, config_from_dict, dump_config, load_config  # noqa: E402
 from netadapt.engine import NetAdapt, NetAdaptResult  # noqa: E402
 from netadapt.errors import ConfigError, DataError, ModelError, NetadaptError, RunError  # noqa: E402
 from netadapt.groups import ChannelGroup, channel_groups, prune_group, register_channel_rule  # noqa: E402
@@ -14,6 +15,8 @@ __all__ = [
     "__version__",
     "RunConfig",
     "load_config",
+    "config_from_dict",
+    "build_lut",
     "dump_config",
     "create_model",
     "list_models",

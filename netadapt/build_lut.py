@@ -37,7 +37,7 @@ from netadapt.oracles.lut import (
 )
 from netadapt.signatures import SIGNATURE_FIELDS, LayerSignature, WidthsTemplate, widths_template
 
-__all__ = ["BuildOptions", "BuildReport", "model_template", "reference_widths", "couple_widths", "random_widths",
+__all__ = ["build_lut", "BuildOptions", "BuildReport", "model_template", "reference_widths", "couple_widths", "random_widths",
            "axis_points", "enumerate_signatures", "fit_calibration", "build_table", "write_bundle",
            "import_measurements", "measure_networks", "network_samples", "signature_clock", "calibration_widths",
            "default_table_path"]
@@ -96,19 +96,11 @@ def reference_widths(cfg: Any) -> tuple[int, ...] | None:
 
 
 def couple_widths(cfg: Any) -> Callable[[list[int]], list[int]]:
-    """A function making a widths list valid for the model: equal widths across FastDepth's skip-adds."""
-    options = cfg.model.options
-    if cfg.model.name == "fastdepth" and getattr(options, "skip", "none") == "add":
-        from netadapt.models.fastdepth import NUM_ENCODER_BLOCKS, SKIP_PAIRS
+    """A function making a widths list valid for the model (e.g. equal widths across FastDepth's skip-adds)."""
+    from netadapt.models import get_model_spec
 
-        def couple(widths: list[int]) -> list[int]:
-            out = list(widths)
-            for enc, dec in SKIP_PAIRS:
-                out[NUM_ENCODER_BLOCKS + dec - 1] = out[enc]
-            return out
-
-        return couple
-    return lambda widths: list(widths)
+    spec = get_model_spec(cfg.model.name)
+    return spec.couple(cfg.model.options) if spec.couple is not None else (lambda widths: list(widths))
 
 
 def _builder(cfg: Any) -> Callable[[tuple[int, ...]], Any]:
@@ -123,8 +115,10 @@ def _builder(cfg: Any) -> Callable[[tuple[int, ...]], Any]:
 
 def model_template(cfg: Any) -> WidthsTemplate | None:
     """The configured model's signatures tied to its widths (traced once), or None for a model without widths."""
+    if cfg.model.factory is not None:
+        return None
     widths = reference_widths(cfg)
-    if widths is None or cfg.model.name != "fastdepth" or cfg.model.options.encoder != "mobilenet":
+    if widths is None:
         return None
     return widths_template(_builder(cfg), widths, tuple(cfg.input_size), couple_widths(cfg))
 
@@ -171,7 +165,7 @@ def enumerate_signatures(template: WidthsTemplate, widths: tuple[int, ...], gran
     families: dict[tuple, dict[str, Any]] = {}
     for sig, (si, so) in zip(template.signatures, template.slots):
         fam = families.setdefault(sig.family(), {"sig": sig, "in": set(), "out": set()})
-        line = sig.op != "conv" or sig.depthwise
+        line = sig.op in ("resize", "add") or sig.depthwise
         # a dense line (every multiple) where cost is cheap to measure; a coarse grid for in x out convs
         points = 100000 if line else grid_points
         cin = axis_points(widths[si], granularity, points, align) if si >= 0 else [sig.in_channels]
@@ -184,7 +178,7 @@ def enumerate_signatures(template: WidthsTemplate, widths: tuple[int, ...], gran
     out = []
     for fam in families.values():
         sig = fam["sig"]
-        if sig.op != "conv" or sig.depthwise:
+        if sig.op in ("resize", "add") or sig.depthwise:
             for c in sorted(fam["in"]):
                 groups = c if sig.depthwise else sig.groups
                 out.append(dataclasses.replace(sig, in_channels=c, out_channels=c, groups=groups))
@@ -224,6 +218,8 @@ def signature_clock(opts: BuildOptions) -> str:
 
 def _input_shapes(sig: LayerSignature) -> list[tuple[int, ...]]:
     shape = (sig.batch, sig.in_channels, sig.height, sig.width)
+    if sig.op == "concat":
+        return [shape, (sig.batch, sig.out_channels, sig.height, sig.width)]
     return [shape, shape] if sig.op == "add" else [shape]
 
 
@@ -283,7 +279,8 @@ def _loo_mape(x: np.ndarray, y: np.ndarray) -> float:
 
 
 def fit_calibration(table: LatencyTable, networks: list[tuple[list[LayerSignature], float]]) -> Calibration:
-    """Least-squares fit of whole-network latency on per-kind sums of table times (resize and add share a scale).
+    """Least-squares fit of whole-network latency on per-kind sums of table times (resize, add and concat, the
+    memory-bound kinds, share a scale).
 
     Two forms: a scale per kind plus an intercept, or one scale plus an intercept. With at least 8 networks the
     per-kind form is kept when its scales are positive and its leave-one-out error is no worse than the single
@@ -291,7 +288,8 @@ def fit_calibration(table: LatencyTable, networks: list[tuple[list[LayerSignatur
     """
     sums = [kind_sums((s, table.layer_ms(s)) for s in sigs) for sigs, _ in networks]
     y = np.array([ms for _, ms in networks])
-    columns = [[s["conv"] for s in sums], [s["dwconv"] for s in sums], [s["resize"] + s["add"] for s in sums]]
+    columns = [[s["conv"] for s in sums], [s["dwconv"] for s in sums],
+               [s["resize"] + s["add"] + s["concat"] for s in sums]]
     ones = np.ones(len(y))
     single = np.column_stack([np.sum(columns, axis=0), ones])
     scale = None
@@ -299,7 +297,7 @@ def fit_calibration(table: LatencyTable, networks: list[tuple[list[LayerSignatur
         x = np.column_stack(columns + [ones])
         coef, *_ = np.linalg.lstsq(x, y, rcond=None)
         if np.all(coef[:3] > 0) and _loo_mape(x, y) <= _loo_mape(single, y) + 1e-12:
-            scale = {"conv": coef[0], "dwconv": coef[1], "resize": coef[2], "add": coef[2]}
+            scale = {"conv": coef[0], "dwconv": coef[1], "resize": coef[2], "add": coef[2], "concat": coef[2]}
             intercept = coef[3]
     if scale is None:
         (k, intercept), *_ = np.linalg.lstsq(single, y, rcond=None)
@@ -325,9 +323,13 @@ def _backend_version(backend: str) -> str:
     return torch.__version__
 
 
+def _options_text(cfg: Any) -> str:
+    options = cfg.model.options
+    return ", ".join(f"{k}={v}" for k, v in dataclasses.asdict(options).items()) if options is not None else ""
+
+
 def _model_summary(cfg: Any) -> str:
-    options = ", ".join(f"{k}={v}" for k, v in dataclasses.asdict(cfg.model.options).items())
-    return f"{cfg.model.name}({options}) widths={list(reference_widths(cfg))}"
+    return f"{cfg.model.name}({_options_text(cfg)}) widths={list(reference_widths(cfg))}"
 
 
 def _meta(cfg: Any, opts: BuildOptions, method: str, how: str, **extra: Any) -> TableMeta:
@@ -374,8 +376,7 @@ def build_table(cfg: Any, opts: BuildOptions, out: str | Path | None = None,
     template = model_template(cfg)
     if template is None:
         raise ConfigError(f"model.name: build-lut enumerates pruned shapes from model.widths, which "
-                          f"{cfg.model.name} (encoder {getattr(cfg.model.options, 'encoder', '?')}) lacks; "
-                          f"use resource.oracle=latency for this model")
+                          f"{cfg.model.name} ({_options_text(cfg)}) lacks; use resource.oracle=latency for this model")
     path = Path(out) if out is not None else default_table_path(cfg, opts)
     sigs = enumerate_signatures(template, reference_widths(cfg), opts.granularity, opts.grid_points, opts.align)
     cached = _reusable(path, opts, cfg)
@@ -402,6 +403,21 @@ def build_table(cfg: Any, opts: BuildOptions, out: str | Path | None = None,
     report = BuildReport(str(csv_path), len(sigs), len(todo), len(sigs) - len(todo), len(networks), seconds,
                          calibration)
     return table, report
+
+
+def build_lut(cfg: Any, out: str | Path | None = None, *, backend: str | None = None, device: str | None = None,
+              threads: int | None = None, progress: Callable[[str], None] | None = None) -> LatencyTable:
+    """`netadapt build-lut` from Python: measure the configured model's layer signatures on this machine.
+
+    Backend, device and threads default to the config's `resource:` section; `out` to
+    latency_tables/NAME-BACKEND-DEVICE-Nt-HxW.csv. Returns the table (also written, with its .json, to disk).
+
+        >>> cfg = netadapt.load_config("experiments/unet-seg-quick.yaml")
+        >>> table = netadapt.build_lut(cfg, "latency_tables/my-table.csv")   # doctest: +SKIP
+    """
+    opts = BuildOptions.from_config(cfg, backend=backend, device=device, threads=threads)
+    table, _ = build_table(cfg, opts, out, progress=progress)
+    return table
 
 
 # ---- bundle for devices without the training stack ----------------------------------------------------------

@@ -200,6 +200,7 @@ def _factory_model_from_dict(raw: dict) -> ModelConfig:
     """`model.factory` set: a user model, whose own options live in the user's code, not in `model:`."""
     from netadapt.factory import check_factory_spec
 
+    raw = {k: v for k, v in raw.items() if v is not None or k in _FACTORY_MODEL_KEYS}  # `widths: null` when dumped
     for key in raw:
         if key not in _FACTORY_MODEL_KEYS:
             raise ConfigError(f"model.{key}: unknown key with model.factory (allowed: {', '.join(_FACTORY_MODEL_KEYS)};"
@@ -213,7 +214,10 @@ def _factory_model_from_dict(raw: dict) -> ModelConfig:
 
 
 def config_from_dict(raw: Any, source: str = "config") -> RunConfig:
-    """Validate a plain dict (as from YAML) into a RunConfig."""
+    """Validate a plain dict (as from YAML) into a RunConfig; missing keys take their defaults.
+
+        >>> cfg = netadapt.config_from_dict({"input_size": [64, 64], "resource": {"oracle": "macs"}})
+    """
     if raw is None:
         raw = {}
     if not isinstance(raw, dict):
@@ -306,7 +310,12 @@ def read_yaml(path: str | Path) -> Any:
 
 
 def load_config(path: str | Path, overrides: list[str] | None = None) -> RunConfig:
-    """Load, override and validate an experiments/*.yaml file."""
+    """Load, override and validate an experiments/*.yaml file.
+
+        >>> cfg = netadapt.load_config("experiments/fastdepth-quick.yaml", ["resource.budget=0.5"])
+        >>> cfg.resource.budget, cfg.input_size
+        (0.5, (128, 128))
+    """
     raw = read_yaml(path)
     if raw is not None and not isinstance(raw, dict):
         raise ConfigError(f"{path}: the top level must be a mapping of keys, got {type(raw).__name__}")

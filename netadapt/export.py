@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 
 from torch import nn
@@ -21,18 +22,27 @@ def export_onnx_file(model: nn.Module, input_size: tuple[int, int], path: str | 
 
 
 def export_checkpoint(checkpoint: str | Path, onnx_path: str | Path) -> Path:
-    """Rebuild the network a checkpoint describes (its model config and widths) and export it to ONNX."""
+    """Rebuild the network a checkpoint describes and export it to ONNX.
+
+    A model with a widths manifest is rebuilt at its widths; one without (a `model.factory` model, say) is
+    rebuilt unpruned and pruned again by the checkpoint's pruning history.
+    """
+    import torch
+
     from netadapt.checkpoint import read_checkpoint
     from netadapt.config import config_from_dict
-    from netadapt.errors import ModelError
+    from netadapt.engine import restore_pruned
     from netadapt.models import create_model
     from netadapt.reference import model_config_of_checkpoint
 
     payload = read_checkpoint(checkpoint)
     extra = payload.get("extra", {})
-    if payload.get("widths") is None and extra.get("prune_history"):
-        raise ModelError(f"{checkpoint}: this model has no widths manifest, so its pruned shape cannot be rebuilt "
-                         f"from the file alone; export it from Python with netadapt.export.export_onnx_file")
     input_size = list(extra.get("input_size", [224, 224]))
     cfg = model_config_of_checkpoint(config_from_dict({"input_size": input_size}), checkpoint)
-    return export_onnx_file(create_model(cfg), tuple(input_size), onnx_path)
+    history = extra.get("prune_history") or []
+    if payload.get("widths") is not None or not history:
+        return export_onnx_file(create_model(cfg), tuple(input_size), onnx_path)
+    unpruned = dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, checkpoint=None))
+    model = restore_pruned(create_model(unpruned), history, torch.zeros(1, 3, *input_size))
+    model.load_state_dict(payload["state_dict"])
+    return export_onnx_file(model, tuple(input_size), onnx_path)

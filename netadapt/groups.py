@@ -169,6 +169,11 @@ def channel_groups(model: nn.Module, example_inputs: torch.Tensor | Sequence,
     """The prunable channel groups of `model`, in forward order. Groups that feed the output are excluded.
 
     Raises UnsupportedOpError naming any op the analysis does not understand.
+
+        >>> model = netadapt.create_model(netadapt.config_from_dict({"input_size": [64, 64]}))
+        >>> groups = netadapt.channel_groups(model, torch.zeros(1, 3, 64, 64))
+        >>> [(g.name, g.width) for g in groups][:2]
+        [('encoder.0', 32), ('encoder.1+decoder.4', 64)]
     """
     if isinstance(example_inputs, torch.Tensor) and example_inputs.shape[0] == 1:
         # At batch 1, torch's CPU inference path wraps some convs in squeeze/unsqueeze, which the tracer would
@@ -272,7 +277,12 @@ def _keep_every_producer(group: ChannelGroup, ranked: list[int], keep: int) -> l
 def prune_group(model: nn.Module, group: ChannelGroup, keep: int | Sequence[int]) -> list[int]:
     """Prune `group` in place, keeping `keep` channels (the largest by L2 norm) or the given channel indices.
 
-    Every coupled layer keeps the same channels. Returns the kept root indices.
+    Every coupled layer keeps the same channels. Returns the kept root indices. Analyse the groups again after
+    pruning: a group's members refer to the layers as they were.
+
+        >>> group = netadapt.channel_groups(model, x)[0]
+        >>> kept = netadapt.prune_group(model, group, 16)          # the 16 largest-norm channels
+        >>> kept = netadapt.prune_group(model, netadapt.channel_groups(model, x)[0], [0, 2, 5])  # these three
     """
     kept = keep_indices(model, group, keep)
     removed = set(range(group.width)) - set(kept)

@@ -11,6 +11,7 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import matplotlib.ticker  # noqa: E402
+import numpy as np  # noqa: E402
 
 from netadapt.errors import ConfigError  # noqa: E402
 from netadapt.io import atomic_path  # noqa: E402
@@ -124,29 +125,42 @@ def _without_checkpoint(cfg):
     return dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, checkpoint=None))
 
 
-def plot_examples(run_dir: str | Path, out: str | Path | None = None, count: int = 4) -> Path:
-    """Test images with their ground truth and the predictions of the reference and the pruned network."""
+def plot_examples(run_dir: str | Path, out: str | Path | None = None, count: int = 4,
+                  required: bool = True) -> Path | None:
+    """Test images with their ground truth and the predictions of the reference and the pruned network.
+
+    The task draws its own targets and outputs (`example_image`); for a task without it this is an error, or,
+    with `required=False`, nothing is drawn and None returned.
+    """
     import torch
 
     run_dir = Path(run_dir)
     cfg, task, reference, final = load_run_models(run_dir)
+    if not callable(getattr(task, "example_image", None)):
+        if not required:
+            return None
+        raise ConfigError(f"--what examples: task {cfg.task.name} has no example_image(tensor, kind) method to "
+                          f"draw its targets and outputs; draw channels or trajectory instead")
     data = task.dataset("test")
     count = min(count, len(data))
     fig, axes = plt.subplots(count, 4, figsize=(10, 2.5 * count), squeeze=False)
     for row in range(count):
         rgb, target = data[row]
         with torch.no_grad():
-            preds = [m(rgb[None])[0, 0].clamp(min=0) for m in (reference, final)]
-        vmax = float(target.max())
-        panels = [(rgb.permute(1, 2, 0).numpy(), "rgb", None), (target[0].numpy(), "ground truth", "viridis"),
-                  (preds[0].numpy(), "reference", "viridis"), (preds[1].numpy(), "pruned", "viridis")]
-        for ax, (image, title, cmap) in zip(axes[row], panels):
-            ax.imshow(image, cmap=cmap, vmin=0 if cmap else None, vmax=vmax if cmap else None)
+            outputs = [m(rgb[None])[0] for m in (reference, final)]
+        truth, style = task.example_image(torch.as_tensor(target), "target")
+        style.setdefault("vmax", float(np.nanmax(truth)))  # one colour scale per row
+        panels = [(rgb.permute(1, 2, 0).numpy(), "rgb", {}), (truth, "ground truth", style)]
+        panels += [(task.example_image(o, "output")[0], title, style) for o, title in zip(outputs, ("reference",
+                                                                                                    "pruned"))]
+        for ax, (image, title, kwargs) in zip(axes[row], panels):
+            ax.imshow(image, **kwargs)
             ax.set_xticks([])
             ax.set_yticks([])
             if row == 0:
                 ax.set_title(title, fontsize=9)
-    fig.suptitle("Depth on test images (same colour scale per row, metres)", fontsize=10)
+    fig.suptitle(f"{cfg.task.name} on test images: reference and pruned network (same colour scale per row)",
+                 fontsize=10)
     return _save(fig, Path(out) if out else run_dir / "examples.png")
 
 
@@ -162,5 +176,7 @@ def plot_run(run_dir: str | Path, what: str = "all", out: str | Path | None = No
     if what in ("trajectory", "all"):
         done.append(plot_trajectory(run_dir, out))
     if what in ("examples", "all"):
-        done.append(plot_examples(run_dir, out))
+        drawn = plot_examples(run_dir, out, required=what == "examples")
+        if drawn is not None:
+            done.append(drawn)
     return done

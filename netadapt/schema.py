@@ -163,7 +163,7 @@ def to_dict(obj: Any) -> Any:
         out = {}
         for f in dataclasses.fields(obj):
             if f.metadata.get("flatten"):
-                out.update(to_dict(getattr(obj, f.name)))
+                out.update(to_dict(getattr(obj, f.name)) or {})
             else:
                 out[f.name] = to_dict(getattr(obj, f.name))
         return out

@@ -2,9 +2,11 @@
 
 A signature is what ONNX Runtime executes as one kernel in the exported model: a conv with its BatchNorm folded
 in and its ReLU/ReLU6 fused (`fused="bn+relu6"`; a bias without BatchNorm is `"bias"`), a nearest x2 upsample
-(`op="resize"`), or an element-wise add
-of two tensors (`op="add"`). Channels, kernel, stride, groups, input H x W and batch identify it. Any other
-op in a traced model is an error: a table that silently skipped it would count it as 0 ms.
+(`op="resize"`), an element-wise add
+of two tensors (`op="add"`), or a channel concatenation of two tensors (`op="concat"`; there `in_channels` and
+`out_channels` are the channels of the first and the second input, the output has their sum). Channels, kernel,
+stride, groups, input H x W and batch identify it. Any other op in a traced model is an error: a table that
+silently skipped it would count it as 0 ms.
 """
 
 from __future__ import annotations
@@ -29,7 +31,7 @@ SIGNATURE_FIELDS = ("op", "in_channels", "out_channels", "kernel", "stride", "gr
 
 @dataclass(frozen=True)
 class LayerSignature:
-    """One runtime kernel: `op` is conv, resize or add; height/width are the input's spatial size."""
+    """One runtime kernel: `op` is conv, resize, add or concat; height/width are the input's spatial size."""
 
     op: str
     in_channels: int
@@ -54,6 +56,8 @@ class LayerSignature:
     def label(self) -> str:
         g = "dw" if self.depthwise else f"g{self.groups}"
         fused = f"+{self.fused}" if self.fused else ""
+        if self.op == "concat":
+            return f"concat {self.in_channels}+{self.out_channels} @{self.height}x{self.width} b{self.batch}"
         return (f"{self.op}{fused} {self.in_channels}->{self.out_channels} k{self.kernel} s{self.stride} {g} "
                 f"@{self.height}x{self.width} b{self.batch}")
 
@@ -68,6 +72,16 @@ class LayerSignature:
 
 _ACTIVATIONS = {nn.ReLU: "relu", nn.ReLU6: "relu6"}
 _ADD_TARGETS = (operator.add, operator.iadd, torch.add)
+_CAT_TARGETS = (torch.cat, torch.concat)
+
+
+def _channel_concat_inputs(node: fx.Node) -> list[fx.Node] | None:
+    """The two inputs of a `torch.cat([a, b], dim=1)` node, or None if it is not one."""
+    tensors = node.args[0] if node.args else node.kwargs.get("tensors")
+    dim = node.args[1] if len(node.args) > 1 else node.kwargs.get("dim", 0)
+    if not isinstance(tensors, (list, tuple)) or len(tensors) != 2 or not all(isinstance(t, fx.Node) for t in tensors):
+        return None
+    return list(tensors) if dim in (1, -3) else None
 
 
 def _shape(node: fx.Node) -> tuple[int, ...]:
@@ -147,10 +161,14 @@ def trace_signatures(model: nn.Module, input_size: tuple[int, int], in_channels:
                 isinstance(a, fx.Node) for a in node.args[:2]):
             n, c, h, w = _shape(node)
             out.append(LayerSignature("add", c, c, 1, 1, 1, h, w, n))
+        elif node.op == "call_function" and node.target in _CAT_TARGETS and _channel_concat_inputs(node):
+            first, second = (_shape(t) for t in _channel_concat_inputs(node))
+            out.append(LayerSignature("concat", first[1], second[1], 1, 1, 1, first[2], first[3], first[0]))
         else:
             what = type(module).__name__ if module is not None else getattr(node.target, "__name__", node.target)
             raise ModelError(f"trace: node {node.name} ({what}) has no latency-table signature (tabulated: conv "
-                             f"with optional BatchNorm and ReLU/ReLU6, nearest x2 interpolate, add); extend "
+                             f"with optional BatchNorm and ReLU/ReLU6, nearest x2 interpolate, add, concat of two "
+                             f"tensors on channels); extend "
                              f"netadapt.signatures or time this model with resource.oracle=latency")
     return out
 

@@ -43,7 +43,7 @@ WIDTHS = "[16, 56, 88, 120, 144, 256, 408, 376, 272, 288, 296, 328, 480, 512, 20
 
 
 @pytest.mark.parametrize("text,sets,message", [
-    ("model:\n  name: segnet\n", [], "model.name: unknown model 'segnet' (registered: fastdepth)"),
+    ("model:\n  name: segnet\n", [], "model.name: unknown model 'segnet' (registered: fastdepth, unet)"),
     ("model:\n  encoder: vgg\n", [], "model.encoder: unknown value 'vgg' (allowed: mobilenet, resnet18, resnet50)"),
     ("{}", ["model.decoder=bilinear"],
      "model.decoder: unknown value 'bilinear' (allowed: nnconv5, upconv, upproj, deconv5)"),

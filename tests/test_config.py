@@ -32,7 +32,7 @@ def test_experiments_load(repo_root):
     ("model:\n  encoder: vgg\n", "model.encoder: unknown value 'vgg' (allowed: mobilenet, resnet18, resnet50)"),
     ("model:\n  decoder: bilinear\n",
      "model.decoder: unknown value 'bilinear' (allowed: nnconv5, upconv, upproj, deconv5)"),
-    ("model:\n  name: vgg16\n", "model.name: unknown model 'vgg16' (registered: fastdepth)"),
+    ("model:\n  name: vgg16\n", "model.name: unknown model 'vgg16' (registered: fastdepth, unet)"),
     ("model:\n  encodr: mobilenet\n",
      "model.encodr: unknown key (allowed under model for fastdepth: name, widths, checkpoint, encoder, decoder, "
      "depthwise, skip)"),

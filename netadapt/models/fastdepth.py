@@ -125,6 +125,18 @@ class FastDepth(nn.Module):
         return self.decoder["6"](x)
 
 
-@register_model("fastdepth", options=FastDepthOptions, check=check_fastdepth)
+def couple_fastdepth(options: FastDepthOptions):
+    """With skip-add, each decoder block's width equals its skip partner's in the encoder."""
+    def couple(widths: list[int]) -> list[int]:
+        out = list(widths)
+        if options.skip == "add":
+            for enc, dec in SKIP_PAIRS:
+                out[NUM_ENCODER_BLOCKS + dec - 1] = out[enc]
+        return out
+
+    return couple
+
+
+@register_model("fastdepth", options=FastDepthOptions, check=check_fastdepth, couple=couple_fastdepth)
 def build_fastdepth(options: FastDepthOptions, widths: tuple[int, ...] | None, input_size: tuple[int, int]):
     return FastDepth(options, widths)

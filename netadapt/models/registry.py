@@ -26,18 +26,24 @@ class ModelSpec:
     build: Callable[..., Any]
     options: type
     check: Callable[[Any, tuple[int, ...] | None, tuple[int, int]], None] | None = None
+    # options -> function making a widths list valid (equal widths across adds); for models built from widths
+    couple: Callable[[Any], Callable[[list[int]], list[int]]] | None = None
 
 
 MODELS: Registry[ModelSpec] = Registry("model", "model.name", ENTRY_POINT_GROUP)
 
 
-def register_model(name: str, *, options: type, check: Callable | None = None):
-    """Decorator registering `build(options, widths, input_size)` under `name`."""
+def register_model(name: str, *, options: type, check: Callable | None = None, couple: Callable | None = None):
+    """Decorator registering `build(options, widths, input_size)` under `name`.
+
+    `check(options, widths, input_size)` raises ConfigError for a bad combination; `couple(options)` returns a
+    function that makes a widths list valid for the model (build-lut draws random pruned shapes through it).
+    """
     if not dataclasses.is_dataclass(options):
         raise TypeError("register_model: options must be a dataclass type")
 
     def decorator(build: Callable) -> Callable:
-        MODELS.add(name, ModelSpec(name=name, build=build, options=options, check=check))
+        MODELS.add(name, ModelSpec(name=name, build=build, options=options, check=check, couple=couple))
         return build
 
     return decorator
@@ -53,7 +59,11 @@ def get_model_spec(name: str) -> ModelSpec:
 
 
 def create_model(cfg: Any):
-    """Build the model a run config (or its `model` section) describes, loading `model.checkpoint` if set."""
+    """Build the model a run config (or its `model` section) describes, loading `model.checkpoint` if set.
+
+        >>> cfg = netadapt.load_config("experiments/unet-seg-quick.yaml")
+        >>> model = netadapt.create_model(cfg)        # a registered model, or model.factory's
+    """
     from netadapt.checkpoint import load_checkpoint_into
 
     model_cfg = getattr(cfg, "model", cfg)

@@ -34,11 +34,11 @@ __all__ = ["SCHEMA_VERSION", "KINDS", "TableEntry", "Calibration", "TableMeta", 
 
 SCHEMA_VERSION = 1
 TIMING_FIELDS = ("median_ms", "p10_ms", "p90_ms", "repeats")
-KINDS = ("conv", "dwconv", "resize", "add")
+KINDS = ("conv", "dwconv", "resize", "add", "concat")
 
 
 def signature_kind(sig: LayerSignature) -> str:
-    """The calibration kind of a signature: dense conv, depthwise conv, resize or add."""
+    """The calibration kind of a signature: dense conv, depthwise conv, resize, add or concat."""
     if sig.op == "conv":
         return "dwconv" if sig.depthwise else "conv"
     return sig.op
@@ -228,7 +228,8 @@ def kind_sums(times: Iterable[tuple[LayerSignature, float]]) -> dict[str, float]
 
 
 class _FamilyGrid:
-    """The measured points of one signature family: a dense (in x out) grid, or a line for cin == cout kinds.
+    """The measured points of one signature family: a dense (in x out) grid (convs, and concat over its two
+    inputs), or a line for cin == cout kinds.
 
     Interpolation stays within a residue class of `align` where the class has points on both sides: ONNX Runtime
     pads channels to its vector block (16 floats with AVX-512), so 56 channels cost what 64 do, and a line
@@ -237,7 +238,7 @@ class _FamilyGrid:
 
     def __init__(self, entries: list[TableEntry], align: int):
         sig = entries[0].signature
-        self.line = sig.op != "conv" or sig.depthwise
+        self.line = sig.op in ("resize", "add") or sig.depthwise
         self.align = align
         self.values: dict[tuple[int, int], float] = {}
         for e in entries:

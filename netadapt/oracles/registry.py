@@ -48,5 +48,11 @@ def list_oracles() -> list[str]:
 
 
 def create_oracle(cfg: Any, name: str | None = None) -> Oracle:
-    """The oracle a run config names in `resource.oracle` (or `name`, to override it)."""
+    """The oracle a run config names in `resource.oracle` (or `name`, to override it).
+
+        >>> oracle = netadapt.create_oracle(cfg)              # e.g. the lut oracle and its table
+        >>> oracle.resource(model), oracle.unit
+        (3.91..., 'ms')
+        >>> netadapt.create_oracle(cfg, "macs").resource(model)   # MACs at the config's input size
+    """
     return ORACLES.get(name or cfg.resource.oracle)(cfg)

@@ -74,8 +74,13 @@ def signature_onnx(sig: LayerSignature, seed: int = 0) -> bytes:
     elif sig.op == "add":
         inputs.append(helper.make_tensor_value_info("x2", TensorProto.FLOAT, shape_in))
         nodes.append(helper.make_node("Add", ["x", "x2"], ["y"]))
+    elif sig.op == "concat":
+        shape_second = [sig.batch, sig.out_channels, sig.height, sig.width]
+        inputs.append(helper.make_tensor_value_info("x2", TensorProto.FLOAT, shape_second))
+        nodes.append(helper.make_node("Concat", ["x", "x2"], ["y"], axis=1))
     else:
-        raise ConfigError(f"signature {sig.label()}: no ONNX form for op {sig.op!r} (known: conv, resize, add)")
+        raise ConfigError(f"signature {sig.label()}: no ONNX form for op {sig.op!r} (known: conv, resize, add, "
+                          f"concat)")
     output = helper.make_tensor_value_info("y", TensorProto.FLOAT, None)
     graph = helper.make_graph(nodes, "signature", inputs, [output], initializer=inits)
     model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", OPSET)], producer_name="netadapt")

@@ -109,6 +109,10 @@ class DepthTask:
             model.train(was_training)
         return {k: (v / count if count else math.nan) for k, v in totals.items()}
 
+    def example_image(self, tensor: torch.Tensor, kind: str) -> tuple[np.ndarray, dict]:
+        """What `netadapt plot --what examples` draws for a target or an output ([1,H,W] depth in metres)."""
+        return tensor[0].clamp(min=0).numpy(), {"cmap": "viridis", "vmin": 0}
+
 
 @register_task("depth", metrics=DEPTH_METRICS)
 def _depth(cfg: Any) -> DepthTask:

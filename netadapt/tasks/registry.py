@@ -23,16 +23,40 @@ ENTRY_POINT_GROUP = "netadapt.tasks"
 
 @runtime_checkable
 class Task(Protocol):
-    """What the engine needs of a task. `higher_is_better[m]` says which way metric m improves."""
+    """What the engine needs of a task: its data, its loss, its metrics, and which metric to maximise.
+
+    - `metric`: the name (a key of `evaluate`'s result) NetAdapt selects proposals on.
+    - `higher_is_better` (optional attribute): {metric: bool}; a metric missing from it counts as higher-better.
+    - `dataset(split)`: a torch Dataset of (input [3,H,W], target) pairs for "train", "val" (proposals are scored
+      on it) and "test" (only the final report).
+    - `loss(output, target)`: the training loss of a batch.
+    - `evaluate(model, split, device)`: metrics of `model` over a whole split, as {name: float}.
+    - `example_image(tensor, kind)` (optional): an image array and imshow settings for `netadapt plot --what
+      examples`; `kind` is "target" or "output".
+
+        >>> class MyTask:
+        ...     metric = "acc"
+        ...     def dataset(self, split): return my_datasets[split]
+        ...     def loss(self, output, target): return torch.nn.functional.cross_entropy(output, target)
+        ...     def evaluate(self, model, split, device="cpu", batch_size=8): return {"acc": accuracy(model, split)}
+        >>> isinstance(MyTask(), netadapt.Task)
+        True
+    """
 
     metric: str
 
-    def dataset(self, split: str) -> Dataset: ...
+    def dataset(self, split: str) -> Dataset:
+        """The (input, target) pairs of `split`: train, val or test."""
+        ...
 
-    def loss(self, output: torch.Tensor, target: torch.Tensor) -> torch.Tensor: ...
+    def loss(self, output: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
+        """The loss of one batch, to minimise."""
+        ...
 
     def evaluate(self, model: nn.Module, split: str, device: torch.device | str = "cpu",
-                 batch_size: int = 8) -> dict[str, float]: ...
+                 batch_size: int = 8) -> dict[str, float]:
+        """Metrics of `model` over all of `split`; must include `metric`."""
+        ...
 
 
 @dataclass(frozen=True)
