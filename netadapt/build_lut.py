@@ -37,8 +37,8 @@ from netadapt.oracles.lut import (
 )
 from netadapt.signatures import SIGNATURE_FIELDS, LayerSignature, WidthsTemplate, widths_template
 
-__all__ = ["build_lut", "BuildOptions", "BuildReport", "model_template", "reference_widths", "couple_widths", "random_widths",
-           "axis_points", "enumerate_signatures", "fit_calibration", "build_table", "write_bundle",
+__all__ = ["build_lut", "BuildOptions", "BuildReport", "model_template", "reference_widths", "couple_widths",
+           "random_widths", "axis_points", "enumerate_signatures", "fit_calibration", "build_table", "write_bundle",
            "import_measurements", "measure_networks", "network_samples", "signature_clock", "calibration_widths",
            "default_table_path"]
 
