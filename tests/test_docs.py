@@ -6,7 +6,7 @@ import typing
 
 from netadapt.cli import build_parser
 from netadapt.config import RunConfig, TrainConfig
-from netadapt.models.fastdepth import FastDepthOptions
+from netadapt.models import get_model_spec, list_models
 
 DOCS = os.path.join(os.path.dirname(__file__), "..", "docs")
 
@@ -26,7 +26,8 @@ def _keys(cls, prefix=""):
 
 def test_every_config_key_is_documented():
     text = open(os.path.join(DOCS, "config.md"), encoding="utf-8").read()
-    keys = list(_keys(RunConfig)) + [f"model.{f.name}" for f in dataclasses.fields(FastDepthOptions)]
+    keys = list(_keys(RunConfig))
+    keys += [f"model.{f.name}" for name in list_models() for f in dataclasses.fields(get_model_spec(name).options)]
     keys += [f.name for f in dataclasses.fields(TrainConfig)]
     missing = [k for k in keys if f"`{k}`" not in text]
     assert not missing, f"undocumented config keys: {missing}"
