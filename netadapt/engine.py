@@ -12,7 +12,7 @@ import copy
 import hashlib
 import math
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable
 
@@ -30,32 +30,22 @@ from netadapt.executors import create_executor
 from netadapt.groups import ChannelGroup, channel_groups, keep_indices, prune_group, pruned_copy
 from netadapt.io import write_json_atomic
 from netadapt.oracles.latency import LatencyOracle
+from netadapt.proposal import (
+    IterationContext,
+    Proposal,
+    ProposalJob,
+    ProposalOutcome,
+    check_config_task,
+    evaluate_proposal,
+)
 from netadapt.rundir import RunDir, read_rows, write_rows
 from netadapt.schedule import ReductionSchedule
 from netadapt.search import search_width
 from netadapt.train import finetune, resolve_device
 from netadapt.uniform import uniformly_pruned
 
-__all__ = ["Proposal", "ProposalOutcome", "NetAdaptResult", "NetAdapt", "score_proposal", "state_hash",
-           "restore_pruned", "reestimate_batchnorm"]
-
-
-@dataclass(frozen=True)
-class Proposal:
-    """One candidate of an iteration: `group` pruned to `width`, costing `resource`."""
-
-    iteration: int
-    group: str
-    group_index: int
-    width: int
-    resource: float
-
-
-@dataclass(frozen=True)
-class ProposalOutcome:
-    metrics: dict[str, float]
-    model: nn.Module = field(repr=False)
-    seconds: float
+__all__ = ["Proposal", "ProposalOutcome", "NetAdaptResult", "NetAdapt", "score_proposal", "selection_key",
+           "state_hash", "restore_pruned", "reestimate_batchnorm"]
 
 
 @dataclass(frozen=True)
@@ -85,6 +75,12 @@ def score_proposal(metrics: dict, metric: str, higher_is_better: bool, rule: str
     reference = reference_metric if higher_is_better else -reference_metric
     saved = reference_resource - resource
     return (value - reference) / saved if saved > 0 else -math.inf
+
+
+def selection_key(score: float, group_index: int) -> tuple[float, int]:
+    """What the best proposal maximises: its score (NaN counts as the worst), ties to the earlier group, so the
+    choice does not depend on the order in which an executor finishes the proposals."""
+    return (-math.inf if math.isnan(score) else score, -group_index)
 
 
 def reestimate_batchnorm(model: nn.Module, batches: list[torch.Tensor]) -> None:
@@ -136,6 +132,7 @@ class NetAdapt:
         self.oracle = oracle
         self.cfg = config
         self.na = config.netadapt
+        self._owns_executor = executor is None  # then the engine closes it when the iterations end
         self.executor = executor or create_executor(config)
         self.progress = progress
         self.device = resolve_device(config.device)
@@ -194,14 +191,20 @@ class NetAdapt:
                 proposals.append(Proposal(iteration, group.name, index, choice.width, choice.resource))
         return proposals
 
-    def _evaluate(self, parent: nn.Module, groups: list[ChannelGroup], proposal: Proposal) -> ProposalOutcome:
-        start = time.perf_counter()
-        model = pruned_copy(parent, groups[proposal.group_index], proposal.width)
-        finetune(model, self.task, self.na.short_term, device=self.device,
-                 seed=self._seed(proposal.iteration, proposal.group_index), workers=self.cfg.data.workers,
-                 progress=False)
-        metrics = self.task.evaluate(model, "val", device=self.device)
-        return ProposalOutcome(metrics=metrics, model=model, seconds=time.perf_counter() - start)
+    def _jobs(self, parent: nn.Module, groups: list[ChannelGroup], proposals: list[Proposal]):
+        """The proposals as executor jobs, and what they share; a remote executor gets a CPU copy of the parent
+        and no task object (its workers build the task from the config)."""
+        jobs = [ProposalJob(p, groups[p.group_index], self._seed(p.iteration, p.group_index)) for p in proposals]
+        if not getattr(self.executor, "remote", False):
+            return jobs, IterationContext(parent=parent, config=self.cfg, task=self.task)
+        if any(t.device.type != "cpu" for t in parent.state_dict().values()):
+            parent = copy.deepcopy(parent).cpu()
+        return jobs, IterationContext(parent=parent, config=self.cfg, task=None)
+
+    def _close_executor(self) -> None:
+        close = getattr(self.executor, "close", None)
+        if self._owns_executor and close is not None:
+            close()
 
     def _screen(self, parent: nn.Module, groups: list[ChannelGroup], proposals: list[Proposal]) -> dict:
         """Score each proposal without fine-tuning, after BatchNorm re-estimation: proposal -> metric score."""
@@ -224,6 +227,8 @@ class NetAdapt:
 
     # ----- the run ----------------------------------------------------------------------------------------------
     def run(self, out_dir: str | Path, resume: bool = False, force: bool = False) -> NetAdaptResult:
+        if getattr(self.executor, "remote", False):
+            check_config_task(self.task, self.cfg)
         rd = RunDir(Path(out_dir))
         rd.prepare(resume=resume, force=force, config_text=dump_config(self.cfg))
         rd.write_env(self.cfg.resource.threads)
@@ -264,6 +269,7 @@ class NetAdapt:
                 bar.update(1)
         finally:
             bar.close()
+            self._close_executor()  # before the final fine-tune and latency timing, which run here
         summary = self._finish(rd, reference, current, prune_history, initial, budget, reference_test)
         return NetAdaptResult(model=current, widths=self._widths(current), history=pd.DataFrame(rd.history()),
                               summary=summary)
@@ -329,11 +335,14 @@ class NetAdapt:
             to_run = [p for p in to_run if p in keep]
 
         best_path = rd.best_proposal_checkpoint(iteration)
-        best = self._best_so_far(best_path, parent)
+        best = self._best_so_far(best_path, parent, proposals)
         bar = tqdm(total=len(proposals), initial=len(proposals) - len(to_run), desc=f"iteration {iteration}",
                    leave=False, disable=not self.progress, dynamic_ncols=True)
+        jobs, context = self._jobs(current, groups, to_run)
+        results = self.executor.map(evaluate_proposal, jobs, context)
         try:
-            for proposal, outcome in self.executor.map(lambda p: self._evaluate(current, groups, p), to_run):
+            for job, outcome in results:
+                proposal = job.proposal
                 if isinstance(outcome, BaseException):
                     rows.append(self._row(proposal, parent, "failed", None, 0.0, {},
                                           error=f"{type(outcome).__name__}: {outcome}"[:300]))
@@ -341,8 +350,8 @@ class NetAdapt:
                 else:
                     score = score_proposal(outcome.metrics, self.task.metric, self.higher_is_better,
                                            self.na.selection, current_metric, resource, proposal.resource)
-                    if best is None or score > best[0]:
-                        best = (score, proposal.group, proposal.width)
+                    if best is None or selection_key(score, proposal.group_index) > selection_key(best[0], best[3]):
+                        best = (score, proposal.group, proposal.width, proposal.group_index)
                         save_checkpoint(best_path, outcome.model, self.cfg.model,
                                         extra={"parent": parent, "group": proposal.group, "width": proposal.width,
                                                "score": score, "metrics": outcome.metrics})
@@ -351,9 +360,12 @@ class NetAdapt:
                 bar.update(1)
         finally:
             bar.close()
+            close = getattr(results, "close", None)
+            if close is not None:
+                close()  # an interrupted iteration stops the proposals still running
         if best is None:
             raise RunError(f"iteration {iteration}: every proposal failed; see proposals.csv for the errors")
-        _, group_name, width = best
+        _, group_name, width, _ = best
         chosen = next(p for p in proposals if p.group == group_name and p.width == width)
         payload = read_checkpoint(best_path)
         kept = keep_indices(current, groups[chosen.group_index], chosen.width)
@@ -366,13 +378,15 @@ class NetAdapt:
         row.update({f"val_{k}": v for k, v in payload["extra"]["metrics"].items()})
         return model, row, kept
 
-    def _best_so_far(self, path: Path, parent: str):
+    def _best_so_far(self, path: Path, parent: str, proposals: list[Proposal]):
+        """(score, group, width, group index) of the best proposal an interrupted iteration had kept."""
         if not path.is_file():
             return None
         extra = read_checkpoint(path).get("extra", {})
         if extra.get("parent") != parent:
             return None
-        return (extra["score"], extra["group"], int(extra["width"]))
+        index = next((p.group_index for p in proposals if p.group == extra["group"]), len(proposals))
+        return (float(extra["score"]), extra["group"], int(extra["width"]), index)
 
     @staticmethod
     def _row(p: Proposal, parent: str, status: str, score, seconds: float, metrics: dict, error: str = "") -> dict:

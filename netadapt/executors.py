@@ -1,4 +1,10 @@
-"""Executors run a batch of independent proposal evaluations: `sequential` (default) here, others by name."""
+"""Executors run a batch of independent proposal evaluations: `sequential` (default) and `ray`, others by name.
+
+An executor calls `fn(job, shared)` for every job and yields `(job, result or exception)` as each finishes, in
+any order. `shared` is what every job needs (the parent network and the run config): an executor that sends jobs
+to other processes sends it once, not once per job. `fn` must be a module-level function, and jobs and `shared`
+picklable, for an executor whose `remote` is true; such jobs get no task object and build it from the config.
+"""
 
 from __future__ import annotations
 
@@ -10,29 +16,45 @@ __all__ = ["Executor", "SequentialExecutor", "register_executor", "list_executor
 
 
 class Executor(Protocol):
-    """Runs `fn(job)` for each job, yielding `(job, result or exception)` as each finishes."""
+    """Runs `fn(job, shared)` for each job, yielding `(job, result or exception)` as each finishes.
 
-    def map(self, fn: Callable[[Any], Any], jobs: Iterable[Any]) -> Iterator[tuple[Any, Any]]: ...
+    `remote`: whether jobs run in other processes. An exception of a job is yielded, not raised; a
+    KeyboardInterrupt is raised, and closing the iterator early stops the jobs still running.
+    """
+
+    remote: bool
+
+    def map(self, fn: Callable[[Any, Any], Any], jobs: Iterable[Any], shared: Any) -> Iterator[tuple[Any, Any]]: ...
 
 
 class SequentialExecutor:
     """One job after another in this process; an exception is returned as the job's result, not raised."""
 
-    def map(self, fn, jobs):
+    remote = False
+
+    def map(self, fn, jobs, shared):
         for job in jobs:
             try:
-                yield job, fn(job)
+                yield job, fn(job, shared)
             except KeyboardInterrupt:
                 raise
             except Exception as err:  # a failed proposal is recorded, and the iteration goes on
                 yield job, err
 
 
+def _ray_executor(cfg: Any) -> Executor:
+    from netadapt.ray_executor import RayExecutor  # needs the optional extra netadapt[ray]; imported on use
+
+    return RayExecutor(cfg.executor, device=cfg.device)
+
+
 EXECUTORS: Registry[Callable[[Any], Executor]] = Registry("executor", "executor.name", "netadapt.executors")
 EXECUTORS.add("sequential", lambda cfg: SequentialExecutor())
+EXECUTORS.add("ray", _ray_executor)
 
 
 def register_executor(name: str, factory: Callable[[Any], Executor]) -> None:
+    """Register `factory(run_config) -> Executor` under `name` (for `executor.name`)."""
     EXECUTORS.add(name, factory)
 
 

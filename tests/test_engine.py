@@ -8,6 +8,7 @@ import pytest
 import torch
 from toys import TinyEncoderDecoder, ToyTask
 
+import netadapt.engine
 from netadapt.config import config_from_dict
 from netadapt.engine import NetAdapt, score_proposal
 from netadapt.errors import ConfigError
@@ -113,18 +114,18 @@ def test_selection_keeps_the_best_scoring_proposal(tmp_path):
     assert history.loc[0, "group"] == best["group"] and history.loc[0, "width"] == best["width"]
 
 
-def test_a_failing_proposal_is_recorded_and_the_run_goes_on(tmp_path):
+def test_a_failing_proposal_is_recorded_and_the_run_goes_on(tmp_path, monkeypatch):
     # Fail every fine-tune of a network whose skip group was pruned (its output is built from fewer channels).
     task = ToyTask(fail_when=lambda out: out.requires_grad and _skip_pruned[0])
     cfg = toy_config(max_iterations=1, initial_reduction=0.05)
     eng = engine(cfg, task)
-    original = eng._evaluate
+    original = netadapt.engine.evaluate_proposal
 
-    def evaluate(parent, groups, proposal):
-        _skip_pruned[0] = proposal.group.startswith("enc1")
-        return original(parent, groups, proposal)
+    def evaluate(job, context):
+        _skip_pruned[0] = job.proposal.group.startswith("enc1")
+        return original(job, context)
 
-    eng._evaluate = evaluate
+    monkeypatch.setattr(netadapt.engine, "evaluate_proposal", evaluate)
     eng.run(tmp_path / "run")
     proposals = pd.read_csv(tmp_path / "run" / "proposals.csv").set_index("group")
     assert proposals.loc["enc1.0+dec1.0", "status"] == "failed"
@@ -139,23 +140,24 @@ class Kill(BaseException):
     """Stands for the process dying: not an Exception, so nothing in the engine catches it."""
 
 
-def test_resume_after_a_kill_reaches_the_same_widths(tmp_path):
+def test_resume_after_a_kill_reaches_the_same_widths(tmp_path, monkeypatch):
     cfg = toy_config(max_iterations=3)
     clean = engine(cfg).run(tmp_path / "clean")
 
     eng = engine(cfg)
     calls = [0]
-    original = eng._evaluate
+    original = netadapt.engine.evaluate_proposal
 
-    def dying(parent, groups, proposal):
+    def dying(job, context):
         calls[0] += 1
         if calls[0] == 4:  # in the second iteration, after one of its proposals finished
             raise Kill()
-        return original(parent, groups, proposal)
+        return original(job, context)
 
-    eng._evaluate = dying
-    with pytest.raises(Kill):
-        eng.run(tmp_path / "killed")
+    with monkeypatch.context() as patch:
+        patch.setattr(netadapt.engine, "evaluate_proposal", dying)
+        with pytest.raises(Kill):
+            eng.run(tmp_path / "killed")
     assert len(pd.read_csv(tmp_path / "killed" / "history.csv")) == 1
     resumed = engine(cfg).run(tmp_path / "killed", resume=True)
     assert resumed.widths == clean.widths
