@@ -145,8 +145,9 @@ def write_bytes_checked(path: str | Path, data: bytes) -> None:
             accepted.append(sha256_hex(path.read_bytes()))
         except OSError:
             pass
-    write_json_atomic(checksum_path(path), {"file": path.name, "sha256": accepted})
-    write_bytes_atomic(path, data)
+    with deferred():  # a stop signal waits for both writes
+        write_json_atomic(checksum_path(path), {"file": path.name, "sha256": accepted})
+        write_bytes_atomic(path, data)
 
 
 def read_bytes_checked(path: str | Path) -> bytes:

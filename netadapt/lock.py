@@ -19,7 +19,7 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-from netadapt.errors import NetadaptError, RunError
+from netadapt.errors import ConfigError, NetadaptError, RunError
 
 try:
     import fcntl
@@ -124,7 +124,11 @@ class RunLock:
     def acquire(self) -> "RunLock":
         if self.held:
             return self
-        self.run_dir.mkdir(parents=True, exist_ok=True)
+        try:
+            self.run_dir.mkdir(parents=True, exist_ok=True)
+        except OSError as err:
+            raise ConfigError(f"{self.run_dir}: cannot create the run directory ({err.strerror}); choose another "
+                              f"--out") from None
         me = LockHolder.this_process()
         for _ in range(20):
             fd = self._take_flock() if fcntl is not None else self._take_exclusive()

@@ -649,7 +649,8 @@ class ToyCli:
     def kill_chain(self, out: Path, plan: list[str], rng: random.Random, max_delay: float = 2.0) -> list[dict]:
         """SIGKILL successive runs of `out` (the first new, then --resume) at the moments `plan` names:
         "random" (a random delay after the process started), "checkpoint-write" (half-way through writing an
-        iteration checkpoint) or "long-term" (during the long-term fine-tune). Returns one record per kill."""
+        iteration checkpoint) or "long-term" (during the long-term fine-tune). Returns one record per attempt; the
+        chain ends early if a process ends before its moment came."""
         kills = []
         for moment in plan:
             flags = ("--resume",) if (out / "config.yaml").exists() else ()
@@ -671,6 +672,8 @@ class ToyCli:
             events = self.events(proc)
             kills.append({"moment": moment, "landed": landed, "rc": rc, "last_event": events[-1] if events else "",
                           "temp_files": temp_files(out) if out.exists() else []})
+            if not landed:
+                break  # the run finished (or failed) before this moment came: nothing left to kill
         return kills
 
 
