@@ -93,15 +93,15 @@ def read_checkpoint(path: str | Path) -> dict:
         raise ModelError(f"{path}: checkpoint not found")
     try:
         payload = torch.load(path, map_location="cpu", weights_only=True)
-    except pickle.UnpicklingError as err:
-        found = _GLOBAL.search(str(err))
-        what = f"a pickled {found.group(1)} object" if found else "pickled Python objects"
-        raise ModelError(f"{path}: refused: the file holds {what}, and netadapt never unpickles code from a file "
-                         f"(only tensors, numbers, strings, lists and dicts); save the model's state_dict with "
-                         f"netadapt.checkpoint.save_checkpoint from a Python session you trust") from None
-    except Exception as err:  # torch raises many types for truncated or corrupt files
-        raise ModelError(f"{path}: unreadable checkpoint: the file is truncated or damaged ({_reason(err, path)}); "
-                         f"{_FIX}") from None
+    except Exception as err:  # torch raises many types for truncated, corrupt or pickled files
+        found = _GLOBAL.search(str(err)) if isinstance(err, pickle.UnpicklingError) else None
+        if found:
+            raise ModelError(f"{path}: refused: the file holds a pickled {found.group(1)} object, and netadapt never "
+                             f"unpickles code from a file (only tensors, numbers, strings, lists and dicts); save the "
+                             f"model's state_dict with netadapt.checkpoint.save_checkpoint from a Python session you "
+                             f"trust") from None
+        raise ModelError(f"{path}: not a loadable netadapt checkpoint: truncated, damaged or not a checkpoint at all "
+                         f"({_reason(err, path)}); {_FIX}") from None
     if not isinstance(payload, dict) or payload.get("format") != CHECKPOINT_FORMAT:
         raise ModelError(f"{path}: not a netadapt checkpoint (expected format tag {CHECKPOINT_FORMAT!r})")
     for key in ("model", "state_dict"):

@@ -177,8 +177,9 @@ class RunDir:
         are removed.
         """
         config_path = self.file("config.yaml")
-        if self._has_run():
+        if self.path.is_dir():
             check_unlocked(self.path)
+        if self._has_run():
             if resume:
                 if not config_path.is_file():
                     raise ConfigError(f"{self.path}: --resume needs a run directory, but it has no config.yaml")

@@ -260,11 +260,11 @@ def test_a_truncated_checkpoint_is_a_clear_error(tmp_path):
     path.write_bytes(data[: len(data) // 2])
     with pytest.raises(ModelError) as info:
         read_checkpoint(path)
-    assert str(info.value) == (f"{path}: unreadable checkpoint: the file is truncated or damaged (not a complete zip "
-                               f"archive, {len(data) // 2} bytes); restore it from a copy (in a run directory, "
-                               f"docs/long-runs.md says how to rewind past it)")
+    assert str(info.value) == (f"{path}: not a loadable netadapt checkpoint: truncated, damaged or not a checkpoint "
+                               f"at all (not a complete zip archive, {len(data) // 2} bytes); restore it from a copy "
+                               f"(in a run directory, docs/long-runs.md says how to rewind past it)")
     path.write_bytes(b"")
-    with pytest.raises(ModelError, match=r"truncated or damaged \(empty file\)"):
+    with pytest.raises(ModelError, match=r"not a checkpoint at all \(empty file\)"):
         read_checkpoint(path)
 
 
