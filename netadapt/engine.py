@@ -122,7 +122,19 @@ def _is_depthwise(model: nn.Module, name: str) -> bool:
 
 
 class NetAdapt:
-    """`NetAdapt(model, task, oracle, config).run(out_dir)` prunes `model` to `config.resource.budget`."""
+    """`NetAdapt(model, task, oracle, config).run(out_dir)` prunes `model` to `config.resource.budget`.
+
+    `model` is the trained network (pretrained first if the config has no `model.checkpoint` and
+    `pretrain.steps > 0`), `task` a `netadapt.Task`, `oracle` what `create_oracle` returns. `run` writes the run
+    directory and returns a `NetAdaptResult`: the pruned, long-term fine-tuned `model`, `widths` per group,
+    `history` (history.csv as a pandas DataFrame) and `summary`.
+
+        >>> cfg = netadapt.load_config("experiments/fastdepth-quick.yaml")
+        >>> engine = netadapt.NetAdapt(netadapt.create_model(cfg), netadapt.create_task(cfg),
+        ...                            netadapt.create_oracle(cfg), cfg)
+        >>> result = engine.run("runs/fastdepth-quick")           # or run(..., resume=True) after a stop
+        >>> result.history[["iteration", "group", "width", "resource"]]
+    """
 
     def __init__(self, model: nn.Module, task: Any, oracle: Any, config: RunConfig, *,
                  executor: Any = None, progress: bool = True,

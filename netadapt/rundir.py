@@ -18,6 +18,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import torch
+import yaml
 
 from netadapt.errors import ConfigError
 from netadapt.io import (
@@ -183,7 +184,7 @@ class RunDir:
             if resume:
                 if not config_path.is_file():
                     raise ConfigError(f"{self.path}: --resume needs a run directory, but it has no config.yaml")
-                if config_path.read_text(encoding="utf-8") != config_text:
+                if _without_executor(config_path.read_text(encoding="utf-8")) != _without_executor(config_text):
                     raise ConfigError(f"{self.path}: the config differs from the one this run started with; "
                                       f"resume with the same config and --set values, or start a new --out")
                 self._remove_temp_files()
@@ -275,3 +276,12 @@ class RunDir:
             raise IntegrityError(f"{path}: expected a JSON object, found {type(data).__name__}; delete it and "
                                  f"resume to write it again")
         return data
+
+
+def _without_executor(config_text: str) -> object:
+    """A run's config as compared on resume: where the proposals run (`executor:`) may change between sessions,
+    e.g. a run started on one machine continues on a Ray cluster; everything that decides the result may not."""
+    raw = yaml.safe_load(config_text)
+    if isinstance(raw, dict):
+        raw.pop("executor", None)
+    return raw

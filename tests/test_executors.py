@@ -323,3 +323,17 @@ def test_an_interrupted_ray_run_resumes_to_the_same_widths(sequential_run, tmp_p
                        progress=False).run(tmp_path / "ray", resume=True)
     assert resumed.widths == clean.widths
     pd.testing.assert_frame_equal(resumed.history.drop(columns="seconds"), clean.history.drop(columns="seconds"))
+
+
+def test_a_run_resumes_on_another_executor_but_not_with_another_result_setting(tmp_path):
+    from netadapt.config import config_from_dict, dump_config
+    from netadapt.errors import ConfigError
+    from netadapt.rundir import RunDir
+
+    sequential = config_from_dict({"seed": 1})
+    on_ray = config_from_dict({"seed": 1, "executor": {"name": "ray", "num_cpus": 2}})
+    rd = RunDir(tmp_path / "run")
+    rd.prepare(resume=False, force=False, config_text=dump_config(sequential))
+    rd.prepare(resume=True, force=False, config_text=dump_config(on_ray))
+    with pytest.raises(ConfigError, match="the config differs from the one this run started with"):
+        rd.prepare(resume=True, force=False, config_text=dump_config(config_from_dict({"seed": 2})))
