@@ -7,6 +7,7 @@ live Python objects are read after each iteration's history row is written. Each
 process, one after the other, on one thread:
   default           torch as installed (convolutions through oneDNN, its primitive cache at 1024 entries)
   onednn-cache-0    ONEDNN_PRIMITIVE_CACHE_CAPACITY=0
+  onednn-cache-256  ONEDNN_PRIMITIVE_CACHE_CAPACITY=256
   no-onednn         torch.backends.mkldnn.enabled = False
 It also counts the temp files each run left in its run directory and in its own TMPDIR. Prints a table and
 writes benchmarks/results/memory.json (memory-latency.json with --oracle latency).
@@ -28,7 +29,8 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 RESULTS = Path(__file__).resolve().parent / "results"
-VARIANTS = {"default": {}, "onednn-cache-0": {"ONEDNN_PRIMITIVE_CACHE_CAPACITY": "0"}, "no-onednn": {}}
+VARIANTS = {"default": {}, "onednn-cache-0": {"ONEDNN_PRIMITIVE_CACHE_CAPACITY": "0"},
+            "onednn-cache-256": {"ONEDNN_PRIMITIVE_CACHE_CAPACITY": "256"}, "no-onednn": {}}
 
 
 def rss_mb() -> float:
