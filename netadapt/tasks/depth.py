@@ -13,8 +13,9 @@ from typing import Any
 import numpy as np
 import torch
 from torch import nn
-from torch.utils.data import DataLoader, Dataset
+from torch.utils.data import Dataset
 
+from netadapt.tasks.evaluation import eval_batches
 from netadapt.tasks.registry import register_task
 
 __all__ = ["DEPTH_METRICS", "depth_metrics", "masked_l1_loss", "DepthTask", "HIGHER_IS_BETTER"]
@@ -89,24 +90,17 @@ class DepthTask:
     def evaluate(self, model: nn.Module, split: str, device: torch.device | str = "cpu",
                  batch_size: int = 8) -> dict[str, float]:
         """Average of per-image metrics over the whole split, in eval mode (restored afterwards)."""
-        loader = DataLoader(self.dataset(split), batch_size=batch_size, shuffle=False,
-                            num_workers=self.cfg.data.workers)
-        was_training = model.training
-        model.eval()
         totals = dict.fromkeys(DEPTH_METRICS, 0.0)
         count = 0
-        try:
-            for rgb, depth in loader:
-                pred = model(rgb.to(device)).float().cpu()
-                for i in range(pred.shape[0]):
-                    m = depth_metrics(pred[i], depth[i])
-                    if math.isnan(m["rmse"]):
-                        continue
-                    for k in DEPTH_METRICS:
-                        totals[k] += m[k]
-                    count += 1
-        finally:
-            model.train(was_training)
+        for rgb, depth in eval_batches(model, self.dataset(split), batch_size, self.cfg.data.workers):
+            pred = model(rgb.to(device)).float().cpu()
+            for i in range(pred.shape[0]):
+                m = depth_metrics(pred[i], depth[i])
+                if math.isnan(m["rmse"]):
+                    continue
+                for k in DEPTH_METRICS:
+                    totals[k] += m[k]
+                count += 1
         return {k: (v / count if count else math.nan) for k, v in totals.items()}
 
     def example_image(self, tensor: torch.Tensor, kind: str) -> tuple[np.ndarray, dict]:

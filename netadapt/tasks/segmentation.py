@@ -13,9 +13,11 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 from torch import nn
-from torch.utils.data import DataLoader, Dataset
+from torch.utils.data import Dataset
 
+from netadapt.data.synthetic import CLASS_NAMES
 from netadapt.errors import ModelError
+from netadapt.tasks.evaluation import eval_batches
 from netadapt.tasks.registry import register_task
 
 __all__ = ["SEGMENTATION_METRICS", "confusion_matrix", "segmentation_metrics", "SegmentationTask"]
@@ -50,7 +52,7 @@ class SegmentationTask:
     def __init__(self, cfg: Any):
         self.cfg = cfg
         self.metric = cfg.task.metric
-        self.num_classes = _num_classes(cfg)
+        self.num_classes = len(CLASS_NAMES)
         self._datasets: dict[str, Dataset] = {}
 
     def dataset(self, split: str) -> Dataset:
@@ -71,29 +73,16 @@ class SegmentationTask:
     def evaluate(self, model: nn.Module, split: str, device: torch.device | str = "cpu",
                  batch_size: int = 8) -> dict[str, float]:
         """Metrics over the whole split, in eval mode (restored afterwards)."""
-        loader = DataLoader(self.dataset(split), batch_size=batch_size, shuffle=False,
-                            num_workers=self.cfg.data.workers)
-        was_training = model.training
-        model.eval()
         counts = torch.zeros(self.num_classes, self.num_classes, dtype=torch.long)
-        try:
-            for rgb, classes in loader:
-                pred = model(rgb.to(device)).argmax(dim=1).cpu()
-                counts += confusion_matrix(pred, classes, self.num_classes)
-        finally:
-            model.train(was_training)
+        for rgb, classes in eval_batches(model, self.dataset(split), batch_size, self.cfg.data.workers):
+            pred = model(rgb.to(device)).argmax(dim=1).cpu()
+            counts += confusion_matrix(pred, classes, self.num_classes)
         return segmentation_metrics(counts)
 
     def example_image(self, tensor: torch.Tensor, kind: str) -> tuple[np.ndarray, dict]:
         """What `netadapt plot --what examples` draws for a target ([H,W] classes) or an output (logits)."""
         classes = tensor if kind == "target" else tensor.argmax(dim=0)
         return classes.numpy(), {"cmap": "tab10", "vmin": 0, "vmax": 9, "interpolation": "nearest"}
-
-
-def _num_classes(cfg: Any) -> int:
-    from netadapt.data.synthetic import CLASS_NAMES
-
-    return len(CLASS_NAMES)
 
 
 @register_task("segmentation", metrics=SEGMENTATION_METRICS)
