@@ -176,3 +176,20 @@ def test_a_file_that_is_not_a_checkpoint_is_refused(tmp_path):
     path.write_bytes(b"not a checkpoint")
     with pytest.raises(ModelError, match=r"junk.pt: not a loadable netadapt checkpoint"):
         build(checkpoint=str(path))
+
+
+def test_fresh_weights_follow_the_config_seed_not_the_callers_generator():
+    cfg = config_from_dict({"seed": 3, "input_size": [64, 64]})
+    torch.manual_seed(123)
+    first = create_model(cfg).state_dict()
+    state = torch.get_rng_state()
+    torch.rand(1000)  # a caller that drew numbers in between gets the same network
+    second = create_model(cfg).state_dict()
+    assert all(torch.equal(first[k], second[k]) for k in first)
+    other = create_model(config_from_dict({"seed": 4, "input_size": [64, 64]})).state_dict()
+    assert not torch.equal(first["decoder.6.weight"], other["decoder.6.weight"])
+    torch.set_rng_state(state)
+    expected = torch.rand(3)
+    torch.set_rng_state(state)
+    create_model(cfg)  # and the caller's generator is left where it was
+    assert torch.equal(torch.rand(3), expected)

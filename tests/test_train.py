@@ -2,6 +2,8 @@
 
 import json
 import math
+import subprocess
+import sys
 
 import pytest
 import torch
@@ -98,6 +100,22 @@ def test_train_then_eval_cli(write_yaml, tmp_path, capsys):
     assert main(["eval", path, "--checkpoint", str(out / "model.pt"), "--json"]) == 0
     metrics = json.loads(capsys.readouterr().out)
     assert 0.0 <= metrics["delta1"] <= 1.0
+
+
+def test_two_processes_train_the_same_reference(write_yaml, tmp_path):
+    path = write_yaml(
+        "name: tiny\ninput_size: [64, 64]\ndevice: cpu\nseed: 5\n"
+        "data: {train_samples: 8, val_samples: 2, test_samples: 2}\n"
+        "pretrain: {steps: 2, batch_size: 2}\n"
+    )
+    states = []
+    for name in ("a", "b"):  # separate processes: nothing shared but the config
+        out = tmp_path / name
+        subprocess.run([sys.executable, "-m", "netadapt.cli", "train", path, "--out", str(out)], check=True,
+                       capture_output=True)
+        states.append(torch.load(out / "model.pt", weights_only=True)["state_dict"])
+    assert states[0].keys() == states[1].keys()
+    assert all(torch.equal(states[0][k], states[1][k]) for k in states[0])
 
 
 def test_eval_of_a_missing_checkpoint(write_yaml, capsys):

@@ -61,20 +61,27 @@ def get_model_spec(name: str) -> ModelSpec:
 def create_model(cfg: Any):
     """Build the model a run config (or its `model` section) describes, loading `model.checkpoint` if set.
 
+    Fresh weights are drawn from torch's generator seeded with the run's `seed` (0 for a bare model section), so
+    one config gives one network in every process; the caller's generator state is left as it was.
+
         >>> cfg = netadapt.load_config("experiments/unet-seg-quick.yaml")
         >>> model = netadapt.create_model(cfg)        # a registered model, or model.factory's
     """
     from netadapt.checkpoint import load_checkpoint_into
 
+    import torch
+
     model_cfg = getattr(cfg, "model", cfg)
     input_size = tuple(getattr(cfg, "input_size", (224, 224)))
-    if model_cfg.factory is not None:
-        model = _build_from_factory(cfg, model_cfg)
-    else:
-        spec = get_model_spec(model_cfg.name)
-        if spec.check is not None:
-            spec.check(model_cfg.options, model_cfg.widths, input_size)
-        model = spec.build(model_cfg.options, model_cfg.widths, input_size)
+    with torch.random.fork_rng(devices=[]):
+        torch.manual_seed(getattr(cfg, "seed", 0))
+        if model_cfg.factory is not None:
+            model = _build_from_factory(cfg, model_cfg)
+        else:
+            spec = get_model_spec(model_cfg.name)
+            if spec.check is not None:
+                spec.check(model_cfg.options, model_cfg.widths, input_size)
+            model = spec.build(model_cfg.options, model_cfg.widths, input_size)
     if model_cfg.checkpoint:
         load_checkpoint_into(model, model_cfg.checkpoint, model_cfg)
     return model
