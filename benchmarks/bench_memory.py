@@ -5,10 +5,12 @@ A small encoder-decoder (tests/toys.py) is pruned one channel at a time (granula
 initial MACs), so a run has many iterations; resident memory (VmRSS, from /proc/self/statm) and the number of
 live Python objects are read after each iteration's history row is written. Each variant runs in its own
 process, one after the other, on one thread:
-  default           torch as installed (convolutions through oneDNN, its primitive cache at 1024 entries)
-  onednn-cache-0    ONEDNN_PRIMITIVE_CACHE_CAPACITY=0
-  onednn-cache-256  ONEDNN_PRIMITIVE_CACHE_CAPACITY=256
-  no-onednn         torch.backends.mkldnn.enabled = False
+  netadapt           as installed: importing netadapt bounds oneDNN's primitive cache at 512 entries, and the
+                     engine hands freed heap pages back to the system after every iteration
+  onednn-cache-1024  oneDNN's own default capacity (ONEDNN_PRIMITIVE_CACHE_CAPACITY=1024), heap trimmed
+  no-trim            capacity 512, heap not trimmed (netadapt.engine.release_freed_memory only collects garbage)
+  onednn-cache-0     ONEDNN_PRIMITIVE_CACHE_CAPACITY=0: no cache, every convolution builds its kernel
+  no-onednn          torch.backends.mkldnn.enabled = False
 It also counts the temp files each run left in its run directory and in its own TMPDIR. Prints a table and
 writes benchmarks/results/memory.json (memory-latency.json with --oracle latency).
 """
@@ -27,10 +29,12 @@ import tempfile
 import time
 from pathlib import Path
 
+from netadapt.io import write_json_atomic
+
 ROOT = Path(__file__).resolve().parents[1]
 RESULTS = Path(__file__).resolve().parent / "results"
-VARIANTS = {"default": {}, "onednn-cache-0": {"ONEDNN_PRIMITIVE_CACHE_CAPACITY": "0"},
-            "onednn-cache-256": {"ONEDNN_PRIMITIVE_CACHE_CAPACITY": "256"}, "no-onednn": {}}
+VARIANTS = {"netadapt": {}, "onednn-cache-1024": {"ONEDNN_PRIMITIVE_CACHE_CAPACITY": "1024"}, "no-trim": {},
+            "onednn-cache-0": {"ONEDNN_PRIMITIVE_CACHE_CAPACITY": "0"}, "no-onednn": {}}
 
 
 def rss_mb() -> float:
@@ -45,6 +49,7 @@ def run_variant(args: argparse.Namespace) -> dict:
     import torch
     from toys import TinyEncoderDecoder, ToyTask
 
+    import netadapt.engine
     from netadapt.config import config_from_dict
     from netadapt.engine import NetAdapt
     from netadapt.oracles import create_oracle
@@ -53,6 +58,8 @@ def run_variant(args: argparse.Namespace) -> dict:
     torch.set_num_threads(1)  # one core: the figure is the process's own, not thread-pool noise
     if args.variant == "no-onednn":
         torch.backends.mkldnn.enabled = False
+    if args.variant == "no-trim":
+        netadapt.engine.release_freed_memory = gc.collect
     runs = Path(tempfile.mkdtemp(prefix="bench-memory-run-"))
     tmp = Path(tempfile.mkdtemp(prefix="bench-memory-tmp-"))  # this process's temp files go here from now on
     os.environ["TMPDIR"] = tempfile.tempdir = str(tmp)
@@ -88,7 +95,8 @@ def run_variant(args: argparse.Namespace) -> dict:
         raise SystemExit(f"only {len(samples)} iterations ran; raise --iterations or --width")
     base = samples[args.warmup]
     after = [s["rss_mb"] for s in samples[args.warmup:]]
-    return {"variant": args.variant, "torch": torch.__version__, "iterations": len(samples),
+    return {"variant": args.variant, "torch": torch.__version__,
+            "onednn_cache_capacity": os.environ.get("ONEDNN_PRIMITIVE_CACHE_CAPACITY"), "iterations": len(samples),
             "seconds": samples[-1]["seconds"], "final_widths": result.widths, "rss_before_run_mb": round(rss_start, 2),
             "rss_after_warmup_mb": base["rss_mb"], "rss_max_after_warmup_mb": max(after), "rss_last_mb": after[-1],
             "growth_after_warmup": round((max(after) - base["rss_mb"]) / base["rss_mb"], 4),
@@ -138,8 +146,7 @@ def main(argv=None) -> None:
     result = {"command": "python benchmarks/bench_memory.py " + " ".join(argv), "date": time.strftime("%Y-%m-%d"),
               "python": platform.python_version(), "machine": platform.processor() or platform.machine(),
               "oracle": args.oracle, "warmup_iterations": args.warmup, "variants": rows}
-    out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps(result, indent=2) + "\n")
+    write_json_atomic(out, result)
     print(f"wrote {out}")
 
 

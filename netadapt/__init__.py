@@ -1,6 +1,14 @@
-"""netadapt: hardware-aware NetAdapt channel pruning for PyTorch encoder-decoders."""
+"""netadapt: hardware-aware NetAdapt channel pruning for PyTorch encoder-decoders.
+
+Importing it bounds oneDNN's kernel cache at 512 entries unless ONEDNN_PRIMITIVE_CACHE_CAPACITY is set (see
+netadapt.memory): a long run's memory then stays flat.
+"""
 
 __version__ = "0.1.0"
+
+from netadapt.memory import bound_onednn_cache  # noqa: E402
+
+bound_onednn_cache()  # before torch builds its first convolution kernel in this process
 
 from netadapt.build_lut import build_lut  # noqa: E402
 from netadapt.config import RunConfig, config_from_dict, dump_config, load_config  # noqa: E402

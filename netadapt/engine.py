@@ -29,6 +29,7 @@ from netadapt.errors import ConfigError, RunError
 from netadapt.executors import create_executor
 from netadapt.groups import ChannelGroup, channel_groups, keep_indices, prune_group, pruned_copy
 from netadapt.io import write_json_atomic
+from netadapt.memory import release_freed_memory
 from netadapt.oracles.latency import LatencyOracle
 from netadapt.proposal import (
     IterationContext,
@@ -269,6 +270,7 @@ class NetAdapt:
                     self._log(f"iteration {iteration}: no group can meet the target; stopping")
                     break
                 current, row, kept = row
+                release_freed_memory()  # the iteration's proposals are gone: hand their heap pages back
                 history.append(row)
                 prune_history.append([row["group"], int(row["width"]), kept])
                 save_checkpoint(rd.iteration_checkpoint(iteration), current, self.cfg.model,
