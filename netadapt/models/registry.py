@@ -67,9 +67,9 @@ def create_model(cfg: Any):
         >>> cfg = netadapt.load_config("experiments/unet-seg-quick.yaml")
         >>> model = netadapt.create_model(cfg)        # a registered model, or model.factory's
     """
-    from netadapt.checkpoint import load_checkpoint_into
-
     import torch
+
+    from netadapt.checkpoint import load_checkpoint_into
 
     model_cfg = getattr(cfg, "model", cfg)
     input_size = tuple(getattr(cfg, "input_size", (224, 224)))
