@@ -34,7 +34,7 @@ def bound_onednn_cache() -> str:
 
 
 def release_freed_memory() -> None:
-    """Collect garbage, then have glibc return its free heap pages to the system (only the first step elsewhere)."""
+    """Collect garbage, then have glibc return its free heap pages to the system (elsewhere: only the collection)."""
     gc.collect()
     trim = _malloc_trim()
     if trim is not None:
