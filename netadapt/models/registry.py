@@ -74,7 +74,7 @@ def create_model(cfg: Any):
     model_cfg = getattr(cfg, "model", cfg)
     input_size = tuple(getattr(cfg, "input_size", (224, 224)))
     with torch.random.fork_rng(devices=[]):
-        torch.manual_seed(getattr(cfg, "seed", 0))
+        torch.default_generator.manual_seed(getattr(cfg, "seed", 0))  # the CPU generator, restored on exit
         if model_cfg.factory is not None:
             model = _build_from_factory(cfg, model_cfg)
         else:
