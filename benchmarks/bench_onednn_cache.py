@@ -72,11 +72,15 @@ def child(cycles: int) -> None:
     print(json.dumps({"median_s": statistics.median(times) if times else None}))
 
 
-def run_child(capacity: str, cycles: int, verbose: bool = False) -> subprocess.CompletedProcess:
+def onednn_env(**variables: str) -> dict[str, str]:
+    """This process's environment with none of oneDNN's variables but the given ones (ONEDNN_<NAME>=value)."""
     env = {k: v for k, v in os.environ.items() if not k.startswith("ONEDNN_")}
-    env["ONEDNN_PRIMITIVE_CACHE_CAPACITY"] = capacity
-    if verbose:
-        env["ONEDNN_VERBOSE"] = "profile_create"
+    env.update({f"ONEDNN_{name}": value for name, value in variables.items()})
+    return env
+
+
+def run_child(capacity: str, cycles: int, verbose: bool = False) -> subprocess.CompletedProcess:
+    env = onednn_env(PRIMITIVE_CACHE_CAPACITY=capacity, **({"VERBOSE": "profile_create"} if verbose else {}))
     return subprocess.run([sys.executable, __file__, "--child", "--cycles", str(cycles)], env=env,
                           capture_output=True, text=True, check=True)
 
@@ -121,8 +125,7 @@ task.evaluate(model, "val")
 def working_sets(out: Path) -> None:
     rows = []
     for config, overrides in WORKING_SETS:
-        env = {k: v for k, v in os.environ.items() if not k.startswith("ONEDNN_")}
-        env["ONEDNN_VERBOSE"] = "profile_create"
+        env = onednn_env(VERBOSE="profile_create")  # the capacity is the one importing netadapt sets
         proc = subprocess.run([sys.executable, "-c", PROPOSAL, config, *overrides], env=env, capture_output=True,
                               text=True, check=True, cwd=CONFIG.parents[1])
         built = proc.stdout.split("PROPOSAL START", 1)[1].count("create:cache_miss")

@@ -3,10 +3,10 @@
 Two things grow the memory of a CPU run without a leak in netadapt. oneDNN, torch's CPU convolution library,
 caches a compiled kernel (a "primitive") for each convolution shape and pass it meets, up to 1024 of them, and a
 NetAdapt run meets new shapes at every iteration; and glibc keeps the heap pages a finished proposal freed.
-`import netadapt` sets the cache's capacity to 512 unless ONEDNN_PRIMITIVE_CACHE_CAPACITY is already set: one
-proposal of the shipped models uses 107 to 281 primitives (FastDepth 238), so the cache still holds a whole
-fine-tune and its evaluation. The engine calls `release_freed_memory()` after every iteration.
-benchmarks/README.md has the figures.
+`import netadapt` sets the cache's capacity to 512 unless ONEDNN_PRIMITIVE_CACHE_CAPACITY is already set, which
+still holds a whole proposal's fine-tune and evaluation for every shipped model (their counts, and what the bound
+costs: `benchmarks/bench_onednn_cache.py`, figures in benchmarks/README.md). The engine calls
+`release_freed_memory()` after every iteration.
 """
 
 from __future__ import annotations
