@@ -44,7 +44,7 @@ def _cmd_train(args: argparse.Namespace) -> int:
 
     cfg = load_config(args.config, args.overrides)
     out = args.out or f"runs/{cfg.name}/reference"
-    summary = train_reference(cfg, out)
+    summary = train_reference(cfg, out, resume=args.resume)
     val = summary["val"]
     print(f"trained {summary['steps']} steps in {summary['seconds']:.0f} s ({summary['images_per_s']:.1f} img/s); "
           f"val delta1 {val['delta1']:.3f}, rmse {val['rmse']:.3f} m")
@@ -216,6 +216,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("config", help="experiment YAML file")
     _add_set(p)
     p.add_argument("--out", default=None, help="output folder (default: runs/NAME/reference)")
+    p.add_argument("--resume", action="store_true",
+                   help="continue the training in --out from its last saved state (needs pretrain.eval_every)")
     p.set_defaults(func=_cmd_train)
 
     p = sub.add_parser("eval", help="metrics of a checkpoint on the test split")

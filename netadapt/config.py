@@ -23,6 +23,7 @@ __all__ = [
     "ResourceConfig",
     "TaskConfig",
     "TrainConfig",
+    "PretrainConfig",
     "NetAdaptConfig",
     "ExecutorConfig",
     "RunConfig",
@@ -100,10 +101,12 @@ class TaskConfig:
 
 @dataclass(frozen=True)
 class TrainConfig:
-    """A fine-tune: SGD with momentum on the task loss, for `steps` mini-batches (the paper's settings)."""
+    """A fine-tune: SGD with momentum on the task loss, for `steps` mini-batches (the paper's settings), or AdamW
+    (`optimizer: adamw`, which trains a network from scratch faster here)."""
 
     steps: int = field(default=600, metadata={"min": 0})
     batch_size: int = field(default=8, metadata={"min": 1})
+    optimizer: Literal["sgd", "adamw"] = "sgd"
     lr: float = field(default=0.01, metadata={"min": 0, "min_exclusive": True})
     momentum: float = field(default=0.9, metadata={"min": 0, "max": 1})
     weight_decay: float = field(default=1e-4, metadata={"min": 0})
@@ -113,6 +116,14 @@ class TrainConfig:
     warmup_steps: int = field(default=0, metadata={"min": 0})
     channels_last: bool = True
     max_grad_norm: float | None = field(default=None, metadata={"min": 0, "min_exclusive": True})
+
+
+@dataclass(frozen=True)
+class PretrainConfig(TrainConfig):
+    """`pretrain:` training the reference network; `netadapt train` scores it on the test and val splits every
+    `eval_every` steps (its learning curve) and keeps a state there to resume from."""
+
+    eval_every: int | None = field(default=None, metadata={"min": 1})
 
 
 @dataclass(frozen=True)
@@ -163,7 +174,7 @@ class RunConfig:
     data: DataConfig = field(default_factory=DataConfig)
     resource: ResourceConfig = field(default_factory=ResourceConfig)
     task: TaskConfig = field(default_factory=TaskConfig)
-    pretrain: TrainConfig = field(default_factory=TrainConfig)
+    pretrain: PretrainConfig = field(default_factory=PretrainConfig)
     netadapt: NetAdaptConfig = field(default_factory=NetAdaptConfig)
     executor: ExecutorConfig = field(default_factory=ExecutorConfig)
 

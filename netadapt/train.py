@@ -18,11 +18,21 @@ from tqdm.auto import tqdm
 
 from netadapt.errors import ConfigError, RunError
 
-__all__ = ["TrainResult", "TrainingDiverged", "resolve_device", "lr_factor", "finetune"]
+__all__ = ["TrainResult", "TrainState", "TrainingDiverged", "resolve_device", "lr_factor", "make_optimizer",
+           "finetune"]
 
 
 class TrainingDiverged(RunError):
     """The loss became NaN or infinite."""
+
+
+@dataclass(frozen=True)
+class TrainState:
+    """Where a fine-tune stopped: the next step and the optimizer's and schedule's state, to continue it exactly."""
+
+    step: int
+    optimizer: dict
+    scheduler: dict
 
 
 @dataclass(frozen=True)
@@ -31,6 +41,7 @@ class TrainResult:
     losses: tuple[float, ...]
     seconds: float
     images_per_s: float
+    state: TrainState | None = None
 
     @property
     def final_loss(self) -> float:
@@ -59,39 +70,61 @@ def lr_factor(step: int, cfg: Any) -> float:
     return 1.0
 
 
-def _batches(dataset, batch_size: int, seed: int, workers: int) -> Iterator:
-    """Endless shuffled mini-batches; epoch e is shuffled with seed (seed, e), so runs repeat exactly."""
-    epoch = 0
+def _batches(dataset, batch_size: int, seed: int, workers: int, start_step: int = 0) -> Iterator:
+    """Endless shuffled mini-batches from mini-batch `start_step` on; epoch e is shuffled with seed (seed, e), so
+    runs repeat exactly, and a run continued from a step sees the batches the uninterrupted run saw."""
+    n = len(dataset)
+    drop_last = n >= batch_size
+    per_epoch = n // batch_size if drop_last else math.ceil(n / batch_size)
+    epoch, skip = divmod(start_step, per_epoch)
     while True:
         # Reseeding torch per epoch also gives augmenting data sets (NYU) new draws each epoch with workers=0.
         torch.manual_seed(seed * 100_003 + epoch)
-        gen = torch.Generator().manual_seed(seed * 100_003 + epoch)
-        loader = DataLoader(dataset, batch_size=batch_size, shuffle=True, drop_last=len(dataset) >= batch_size,
-                            generator=gen, num_workers=workers)
-        yield from loader
-        epoch += 1
+        order = torch.randperm(n, generator=torch.Generator().manual_seed(seed * 100_003 + epoch)).tolist()
+        batches = [order[i:i + batch_size] for i in range(skip * batch_size, n, batch_size)]
+        if drop_last and batches and len(batches[-1]) < batch_size:
+            batches.pop()
+        yield from DataLoader(dataset, batch_sampler=batches, num_workers=workers)
+        epoch, skip = epoch + 1, 0
+
+
+def make_optimizer(model: nn.Module, cfg: Any) -> torch.optim.Optimizer:
+    """SGD with momentum (the paper's), or AdamW (`momentum` unused) with decoupled weight decay."""
+    if cfg.optimizer == "adamw":
+        return torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
+    return torch.optim.SGD(model.parameters(), lr=cfg.lr, momentum=cfg.momentum, weight_decay=cfg.weight_decay)
 
 
 def finetune(model: nn.Module, task: Any, cfg: Any, *, device: torch.device | str = "cpu", seed: int = 0,
-             workers: int = 0, progress: bool = True, desc: str = "train") -> TrainResult:
-    """Train `model` in place for `cfg.steps` mini-batches of `task`'s train split."""
+             workers: int = 0, progress: bool = True, desc: str = "train", resume: TrainState | None = None,
+             stop_at: int | None = None) -> TrainResult:
+    """Train `model` in place for `cfg.steps` mini-batches of `task`'s train split.
+
+    `resume` continues a fine-tune from the state an earlier call returned; `stop_at` ends this call before that
+    step (the schedule still spans `cfg.steps`), and the result's `state` is where to continue.
+    """
     device = torch.device(device)
-    torch.manual_seed(seed)
+    start_step = resume.step if resume is not None else 0
+    stop = cfg.steps if stop_at is None else min(stop_at, cfg.steps)
+    torch.manual_seed(seed + start_step)
     model.to(device).train()
     memory_format = torch.channels_last if cfg.channels_last else torch.contiguous_format
     if cfg.channels_last:
         model.to(memory_format=torch.channels_last)
-    optimizer = torch.optim.SGD(model.parameters(), lr=cfg.lr, momentum=cfg.momentum,
-                                weight_decay=cfg.weight_decay)
+    optimizer = make_optimizer(model, cfg)
     scheduler = torch.optim.lr_scheduler.LambdaLR(optimizer, lambda s: lr_factor(s, cfg))
+    if resume is not None:
+        optimizer.load_state_dict(resume.optimizer)
+        scheduler.load_state_dict(resume.scheduler)
     losses: list[float] = []
     images = 0
     start = time.perf_counter()
     timed_from, timed_images = None, 0
-    batches = _batches(task.dataset("train"), cfg.batch_size, seed, workers)
-    bar = tqdm(total=cfg.steps, desc=desc, disable=not progress, leave=False, dynamic_ncols=True)
+    batches = _batches(task.dataset("train"), cfg.batch_size, seed, workers, start_step)
+    bar = tqdm(total=cfg.steps, initial=start_step, desc=desc, disable=not progress, leave=False,
+               dynamic_ncols=True)
     try:
-        for step in range(cfg.steps):
+        for step in range(start_step, stop):
             rgb, target = next(batches)
             rgb = rgb.to(device, memory_format=memory_format, non_blocking=True)
             target = target.to(device, non_blocking=True)
@@ -107,7 +140,7 @@ def finetune(model: nn.Module, task: Any, cfg: Any, *, device: torch.device | st
             scheduler.step()
             losses.append(value)
             images += rgb.shape[0]
-            if step == min(2, cfg.steps - 1):  # the first steps pay for allocation and caches
+            if step == min(start_step + 2, stop - 1):  # the first steps pay for allocation and caches
                 timed_from, timed_images = time.perf_counter(), images
             if progress:
                 elapsed = time.perf_counter() - start
@@ -122,4 +155,6 @@ def finetune(model: nn.Module, task: Any, cfg: Any, *, device: torch.device | st
         rate = images / max(seconds, 1e-9)
     if cfg.channels_last:
         model.to(memory_format=torch.contiguous_format)
-    return TrainResult(steps=cfg.steps, losses=tuple(losses), seconds=seconds, images_per_s=rate)
+    state = TrainState(step=stop, optimizer=optimizer.state_dict(), scheduler=scheduler.state_dict())
+    return TrainResult(steps=stop - start_step, losses=tuple(losses), seconds=seconds, images_per_s=rate,
+                       state=state)

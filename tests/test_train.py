@@ -129,3 +129,57 @@ def test_unknown_task_metric(write_yaml, capsys):
     assert main(["profile", path]) == 2
     assert "task.metric: unknown metric 'accuracy' for task depth (allowed: rmse, mae, absrel, lg10, delta1" in (
         capsys.readouterr().err)
+
+
+def test_a_finetune_stopped_and_resumed_equals_the_uninterrupted_one():
+    cfg = small_cfg(data={"train_samples": 10, "val_samples": 2, "test_samples": 2})
+    train = TrainConfig(steps=8, batch_size=4, schedule="cosine")  # 2 batches an epoch: the stop falls mid-epoch
+    task = create_task(cfg)
+    torch.manual_seed(1)
+    whole = create_model(cfg)
+    finetune(whole, task, train, seed=3, progress=False)
+    torch.manual_seed(1)
+    parts = create_model(cfg)
+    first = finetune(parts, task, train, seed=3, progress=False, stop_at=5)
+    assert first.steps == 5 and first.state.step == 5
+    second = finetune(parts, task, train, seed=3, progress=False, resume=first.state)
+    assert second.steps == 3 and second.state.step == 8
+    for a, b in zip(whole.state_dict().values(), parts.state_dict().values()):
+        assert torch.allclose(a, b, atol=1e-6)
+
+
+def test_train_writes_a_learning_curve_and_resumes_after_a_kill(write_yaml, tmp_path, capsys, monkeypatch):
+    path = write_yaml(
+        "name: tiny\ninput_size: [64, 64]\ndevice: cpu\n"
+        "data: {train_samples: 6, val_samples: 2, test_samples: 2}\n"
+        "pretrain: {steps: 6, batch_size: 2, eval_every: 2}\n"
+    )
+    whole, cut = tmp_path / "whole", tmp_path / "cut"
+    assert main(["train", path, "--out", str(whole)]) == 0
+    curve = (whole / "learning_curve.csv").read_text().splitlines()
+    assert curve[0].startswith("step,seconds,train_loss,val_rmse,") and "test_delta1" in curve[0]
+    assert [line.split(",")[0] for line in curve[1:]] == ["2", "4", "6"]
+    assert set(json.loads((whole / "metrics.json").read_text())["test"]) >= {"delta1", "rmse"}
+    # A training killed right after its second scored step.
+    import netadapt.reference as reference
+
+    save_state = reference._save_state
+
+    def save_then_die(out_dir, model, cfg, state):
+        save_state(out_dir, model, cfg, state)
+        if state.step == 4:
+            raise KeyboardInterrupt
+
+    monkeypatch.setattr(reference, "_save_state", save_then_die)
+    assert main(["train", path, "--out", str(cut)]) == 130
+    monkeypatch.undo()
+    assert not (cut / "model.pt").exists()
+    capsys.readouterr()
+    assert main(["train", path, "--out", str(cut)]) == 2
+    assert capsys.readouterr().err == (f"netadapt: error: {cut} holds an unfinished training (state.pt); continue it "
+                                       f"with --resume or choose another --out\n")
+    assert main(["train", path, "--out", str(cut), "--resume"]) == 0
+    assert [line.split(",")[0] for line in (cut / "learning_curve.csv").read_text().splitlines()[1:]] == ["2", "4", "6"]
+    a = torch.load(whole / "model.pt", weights_only=True)["state_dict"]
+    b = torch.load(cut / "model.pt", weights_only=True)["state_dict"]
+    assert all(torch.allclose(a[k].float(), b[k].float(), atol=1e-6) for k in a)
