@@ -26,11 +26,11 @@ sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
 from quiet import wait_until_quiet  # noqa: E402
 
-from netadapt.build_lut import _builder, model_template, reference_widths  # noqa: E402
-from netadapt.config import load_config  # noqa: E402
 from netadapt.io import write_json_atomic  # noqa: E402
-from netadapt.runtimes.onnx import OPSET, export_onnx, signature_onnx  # noqa: E402
-from netadapt.runtimes.ort_timer import random_feed, time_models, time_sessions  # noqa: E402
+from netadapt.latency.build_lut import _builder, model_template, reference_widths  # noqa: E402
+from netadapt.latency.runtimes.onnx import OPSET, export_onnx, signature_onnx  # noqa: E402
+from netadapt.latency.runtimes.ort_timer import random_feed, time_models, time_sessions  # noqa: E402
+from netadapt.runs.config import load_config  # noqa: E402
 
 RESULTS = os.path.join(os.path.dirname(os.path.abspath(__file__)), "results")
 

@@ -14,11 +14,11 @@ import time
 import torch
 from torch import nn
 
-from netadapt.config import load_config
+from netadapt import create_model
 from netadapt.io import write_json_atomic
-from netadapt.models import create_model
+from netadapt.pruning.finetune import finetune
+from netadapt.runs.config import load_config
 from netadapt.tasks import create_task
-from netadapt.train import finetune
 
 
 class Constant(nn.Module):

@@ -24,16 +24,16 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from quiet import wait_until_quiet  # noqa: E402
 
+from netadapt.app.plots import load_run_models  # noqa: E402
 from netadapt.complexity import count_complexity  # noqa: E402
-from netadapt.config import load_config  # noqa: E402
-from netadapt.groups import channel_groups, channel_importance, prune_group  # noqa: E402
 from netadapt.io import write_json_atomic  # noqa: E402
 from netadapt.oracles import create_oracle  # noqa: E402
 from netadapt.oracles.latency import LatencyOracle  # noqa: E402
-from netadapt.plots import load_run_models  # noqa: E402
-from netadapt.rundir import read_rows  # noqa: E402
-from netadapt.train import finetune  # noqa: E402
-from netadapt.uniform import uniformly_pruned  # noqa: E402
+from netadapt.pruning.finetune import finetune  # noqa: E402
+from netadapt.pruning.groups import channel_groups, channel_importance, prune_group  # noqa: E402
+from netadapt.pruning.uniform import uniformly_pruned  # noqa: E402
+from netadapt.runs.config import load_config  # noqa: E402
+from netadapt.runs.rundir import read_rows  # noqa: E402
 
 PAPER_PRUNED = "experiments/fastdepth-paper-pruned.yaml"
 

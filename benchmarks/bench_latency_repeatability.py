@@ -20,9 +20,9 @@ sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
 from quiet import wait_until_quiet  # noqa: E402
 
-from netadapt.build_lut import BuildOptions, measure_networks, random_widths, reference_widths  # noqa: E402
-from netadapt.config import load_config  # noqa: E402
 from netadapt.io import write_json_atomic  # noqa: E402
+from netadapt.latency.build_lut import BuildOptions, measure_networks, random_widths, reference_widths  # noqa: E402
+from netadapt.runs.config import load_config  # noqa: E402
 
 RESULTS = os.path.join(os.path.dirname(os.path.abspath(__file__)), "results")
 

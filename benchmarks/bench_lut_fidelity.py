@@ -26,9 +26,9 @@ sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
 from quiet import wait_until_quiet  # noqa: E402
 
-from netadapt.build_lut import BuildOptions  # noqa: E402
-from netadapt.config import load_config  # noqa: E402
-from netadapt.fidelity import (  # noqa: E402
+from netadapt.io import write_json_atomic  # noqa: E402
+from netadapt.latency.build_lut import BuildOptions  # noqa: E402
+from netadapt.latency.fidelity import (  # noqa: E402
     format_fidelity,
     plot_fidelity,
     rescore,
@@ -37,8 +37,8 @@ from netadapt.fidelity import (  # noqa: E402
     validate_table,
     validation_shapes,
 )
-from netadapt.io import write_json_atomic  # noqa: E402
-from netadapt.oracles.lut import LatencyTable  # noqa: E402
+from netadapt.latency.table import LatencyTable  # noqa: E402
+from netadapt.runs.config import load_config  # noqa: E402
 
 RESULTS = os.path.join(os.path.dirname(os.path.abspath(__file__)), "results")
 

@@ -8,7 +8,7 @@ process, one after the other, on one thread:
   netadapt           as installed: importing netadapt bounds oneDNN's primitive cache at 512 entries, and the
                      engine hands freed heap pages back to the system after every iteration
   onednn-cache-1024  oneDNN's own default capacity (ONEDNN_PRIMITIVE_CACHE_CAPACITY=1024), heap trimmed
-  no-trim            capacity 512, heap not trimmed (netadapt.engine.release_freed_memory only collects garbage)
+  no-trim            capacity 512, heap not trimmed (netadapt.pruning.engine.release_freed_memory only collects garbage)
   onednn-cache-0     ONEDNN_PRIMITIVE_CACHE_CAPACITY=0: no cache, every convolution builds its kernel
   no-onednn          torch.backends.mkldnn.enabled = False
 It also counts the temp files each run left in its run directory and in its own TMPDIR. Prints a table and
@@ -49,17 +49,17 @@ def run_variant(args: argparse.Namespace) -> dict:
     import torch
     from toys import TinyEncoderDecoder, ToyTask
 
-    import netadapt.engine
-    from netadapt.config import config_from_dict
-    from netadapt.engine import NetAdapt
+    import netadapt.pruning.engine
     from netadapt.oracles import create_oracle
-    from netadapt.rundir import RunDir
+    from netadapt.pruning.engine import NetAdapt
+    from netadapt.runs.config import config_from_dict
+    from netadapt.runs.rundir import RunDir
 
     torch.set_num_threads(1)  # one core: the figure is the process's own, not thread-pool noise
     if args.variant == "no-onednn":
         torch.backends.mkldnn.enabled = False
     if args.variant == "no-trim":
-        netadapt.engine.release_freed_memory = gc.collect
+        netadapt.pruning.engine.release_freed_memory = gc.collect
     runs = Path(tempfile.mkdtemp(prefix="bench-memory-run-"))
     tmp = Path(tempfile.mkdtemp(prefix="bench-memory-tmp-"))  # this process's temp files go here from now on
     os.environ["TMPDIR"] = tempfile.tempdir = str(tmp)

@@ -42,8 +42,8 @@ def child(cycles: int) -> None:
     """One process, one capacity: time `cycles` proposal-like cycles after a warm-up cycle."""
     import torch
 
-    from netadapt.config import load_config
-    from netadapt.models import create_model
+    from netadapt import create_model
+    from netadapt.runs.config import load_config
 
     torch.set_num_threads(2)
     cfg = load_config(CONFIG)
@@ -108,10 +108,10 @@ WORKING_SETS = [  # (config, --set overrides)
 ]
 PROPOSAL = """
 import dataclasses, sys, torch
-from netadapt.config import load_config
-from netadapt.models import create_model
+from netadapt.runs.config import load_config
+from netadapt import create_model
 from netadapt.tasks import create_task
-from netadapt.train import finetune
+from netadapt.pruning.finetune import finetune
 cfg = load_config(sys.argv[1], sys.argv[2:])
 torch.set_num_threads(2)
 task, model = create_task(cfg), create_model(cfg)

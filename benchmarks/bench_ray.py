@@ -26,14 +26,14 @@ import torch
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 from quiet import _cpu_times, _tree_ticks, wait_until_quiet  # noqa: E402
 
-from netadapt.config import ExecutorConfig, load_config  # noqa: E402
-from netadapt.executors import SequentialExecutor  # noqa: E402
-from netadapt.groups import channel_groups  # noqa: E402
+from netadapt import create_model  # noqa: E402
 from netadapt.io import write_json_atomic  # noqa: E402
-from netadapt.models import create_model  # noqa: E402
 from netadapt.oracles import create_oracle  # noqa: E402
-from netadapt.proposal import IterationContext, Proposal, ProposalJob, evaluate_proposal  # noqa: E402
-from netadapt.search import search_width  # noqa: E402
+from netadapt.pruning.executors import SequentialExecutor  # noqa: E402
+from netadapt.pruning.groups import channel_groups  # noqa: E402
+from netadapt.pruning.proposal import IterationContext, Proposal, ProposalJob, evaluate_proposal  # noqa: E402
+from netadapt.pruning.search import search_width  # noqa: E402
+from netadapt.runs.config import ExecutorConfig, load_config  # noqa: E402
 from netadapt.tasks import create_task  # noqa: E402
 
 
@@ -72,7 +72,7 @@ def run_variant(name: str, cfg, model, jobs, task) -> tuple[float, float]:
         return timed_pass(SequentialExecutor(), jobs, IterationContext(parent=model, config=cfg, task=task))
     import ray
 
-    from netadapt.ray_executor import RayExecutor
+    from netadapt.pruning.ray_executor import RayExecutor
 
     workers = int(name.split()[1])
     ray.init(num_cpus=workers, logging_level="warning", include_dashboard=False)

@@ -16,10 +16,10 @@ import tempfile
 import time
 from pathlib import Path
 
-from netadapt.config import load_config
+from netadapt.app.run import run_experiment
 from netadapt.io import write_json_atomic
-from netadapt.run import run_experiment
-from netadapt.rundir import read_rows
+from netadapt.runs.config import load_config
+from netadapt.runs.rundir import read_rows
 
 
 def one_run(config: str, overrides: list[str], out: Path) -> dict:

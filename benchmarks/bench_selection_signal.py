@@ -18,14 +18,14 @@ from pathlib import Path
 
 import torch
 
-from netadapt.checkpoint import read_checkpoint
-from netadapt.config import load_config
-from netadapt.groups import channel_groups, pruned_copy
+from netadapt import create_model
 from netadapt.io import write_json_atomic
-from netadapt.models import create_model
-from netadapt.rundir import read_rows
+from netadapt.pruning.finetune import finetune
+from netadapt.pruning.groups import channel_groups, pruned_copy
+from netadapt.runs.checkpoint import read_checkpoint
+from netadapt.runs.config import load_config
+from netadapt.runs.rundir import read_rows
 from netadapt.tasks import create_task
-from netadapt.train import finetune
 
 
 def main() -> None:

@@ -16,9 +16,9 @@ import time
 
 import torch
 
-from netadapt.config import config_from_dict
+from netadapt import create_model
 from netadapt.io import write_json_atomic
-from netadapt.models import create_model
+from netadapt.runs.config import config_from_dict
 from netadapt.tasks.depth import masked_l1_loss
 
 

@@ -1,23 +1,32 @@
 """netadapt: hardware-aware NetAdapt channel pruning for PyTorch encoder-decoders.
 
+The layers, top to bottom (docs/architecture.md): app (CLI verbs, run, plots, export), pruning (the NetAdapt
+loop), runs (config, run directory, checkpoints), oracles, latency and complexity, models and tasks, data,
+plugins (the registries), and the shared modules errors, schema, io, interrupt, version.
+
 Importing it bounds oneDNN's kernel cache at 512 entries unless ONEDNN_PRIMITIVE_CACHE_CAPACITY is set (see
-netadapt.memory): a long run's memory then stays flat.
+netadapt.runs.memory): a long run's memory then stays flat. It also registers every built-in model, task,
+oracle and executor, so the registries are complete before any config is read.
 """
 
-__version__ = "0.1.0"
-
-from netadapt.memory import bound_onednn_cache  # noqa: E402
+from netadapt.runs.memory import bound_onednn_cache  # noqa: I001
 
 bound_onednn_cache()  # before torch builds its first convolution kernel in this process
 
-from netadapt.build_lut import build_lut  # noqa: E402
-from netadapt.config import RunConfig, config_from_dict, dump_config, load_config  # noqa: E402
-from netadapt.engine import NetAdapt, NetAdaptResult  # noqa: E402
+import netadapt.models  # noqa: E402,F401  (registers fastdepth, unet)
+import netadapt.oracles  # noqa: E402,F401  (registers macs, params, latency, lut)
+import netadapt.pruning.executors  # noqa: E402,F401  (registers sequential, ray)
+import netadapt.tasks  # noqa: E402,F401  (registers depth, segmentation)
 from netadapt.errors import ConfigError, DataError, ModelError, NetadaptError, RunError  # noqa: E402
-from netadapt.groups import ChannelGroup, channel_groups, prune_group, register_channel_rule  # noqa: E402
-from netadapt.models import create_model, list_models, register_model  # noqa: E402
-from netadapt.oracles import create_oracle, list_oracles, register_oracle  # noqa: E402
-from netadapt.tasks import Task, create_task, register_task  # noqa: E402
+from netadapt.latency.build_lut import build_lut  # noqa: E402
+from netadapt.plugins.models import list_models, register_model  # noqa: E402
+from netadapt.plugins.oracles import create_oracle, list_oracles, register_oracle  # noqa: E402
+from netadapt.plugins.tasks import Task, create_task, register_task  # noqa: E402
+from netadapt.pruning.engine import NetAdapt, NetAdaptResult  # noqa: E402
+from netadapt.pruning.groups import ChannelGroup, channel_groups, prune_group, register_channel_rule  # noqa: E402
+from netadapt.runs.checkpoint import create_model  # noqa: E402
+from netadapt.runs.config import RunConfig, config_from_dict, dump_config, load_config  # noqa: E402
+from netadapt.version import __version__  # noqa: E402
 
 __all__ = [
     "__version__",

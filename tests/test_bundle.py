@@ -6,10 +6,11 @@ import sys
 
 import pytest
 
-from netadapt.build_lut import BuildOptions, import_measurements, model_template, reference_widths, write_bundle
-from netadapt.config import config_from_dict
 from netadapt.errors import ConfigError
-from netadapt.oracles.lut import LatencyTable, LutOracle
+from netadapt.latency.build_lut import BuildOptions, import_measurements, model_template, reference_widths, write_bundle
+from netadapt.latency.table import LatencyTable
+from netadapt.oracles.lut import LutOracle
+from netadapt.runs.config import config_from_dict
 
 WIDTHS = [8, 16, 16, 16, 16, 16, 16, 16, 16, 16, 16, 16, 16, 16, 16, 16, 16, 16, 8]
 

@@ -6,7 +6,7 @@ import sys
 
 import pytest
 
-from netadapt.cli import main
+from netadapt.app.cli import main
 
 
 def test_profile_json_has_the_documented_keys(repo_root, capsys):
@@ -77,14 +77,14 @@ def test_malformed_yaml_file(write_yaml, capsys):
 
 def test_console_script_exit_code_and_no_traceback(write_yaml):
     path = write_yaml("model:\n  encoder: vgg\n")
-    proc = subprocess.run([sys.executable, "-m", "netadapt.cli", "profile", path], capture_output=True, text=True)
+    proc = subprocess.run([sys.executable, "-m", "netadapt.app.cli", "profile", path], capture_output=True, text=True)
     assert proc.returncode == 2
     assert "Traceback" not in proc.stderr and proc.stderr.count("\n") == 1
 
 
 def test_debug_shows_the_traceback(write_yaml):
     path = write_yaml("model:\n  encoder: vgg\n")
-    proc = subprocess.run([sys.executable, "-m", "netadapt.cli", "--debug", "profile", path],
+    proc = subprocess.run([sys.executable, "-m", "netadapt.app.cli", "--debug", "profile", path],
                           capture_output=True, text=True)
     assert proc.returncode != 0 and "Traceback" in proc.stderr
 

@@ -5,8 +5,8 @@ import dataclasses
 import pytest
 
 from netadapt import load_config
-from netadapt.config import config_from_dict, dump_config
 from netadapt.errors import ConfigError
+from netadapt.runs.config import config_from_dict, dump_config
 
 
 def test_defaults_are_the_paper_network(write_yaml):
@@ -51,8 +51,8 @@ def test_experiments_load(repo_root):
                                    "the network. For an absolute budget give the unit, e.g. '5 ms' or '0.37 GMACs'"),
     ("netadapt:\n  granularity: 0\n", "netadapt.granularity: must be at least 1, got 0"),
     ("netadapt:\n  short_term:\n    stepz: 3\n",
-     "netadapt.short_term.stepz: unknown key (allowed under netadapt.short_term: steps, batch_size, lr, momentum, "
-     "weight_decay, schedule, step_every, step_gamma, warmup_steps, channels_last, max_grad_norm)"),
+     "netadapt.short_term.stepz: unknown key (allowed under netadapt.short_term: steps, batch_size, optimizer, lr, "
+     "momentum, weight_decay, schedule, step_every, step_gamma, warmup_steps, channels_last, max_grad_norm)"),
     ("resource:\n  threads: 0\n", "resource.threads: must be at least 1, got 0"),
     ("resource:\n  oracle: flops\n",
      "resource.oracle: unknown oracle 'flops' (registered: latency, lut, macs, params)"),

@@ -4,9 +4,9 @@ import dataclasses
 import os
 import typing
 
-from netadapt.cli import build_parser
-from netadapt.config import RunConfig, TrainConfig
+from netadapt.app.cli import build_parser
 from netadapt.models import get_model_spec, list_models
+from netadapt.runs.config import PretrainConfig, RunConfig, TrainConfig
 
 DOCS = os.path.join(os.path.dirname(__file__), "..", "docs")
 
@@ -17,7 +17,7 @@ def _keys(cls, prefix=""):
         if f.name == "options":
             continue
         if dataclasses.is_dataclass(hints[f.name]):
-            if hints[f.name] is TrainConfig:
+            if issubclass(hints[f.name], TrainConfig):
                 continue  # the three fine-tune sections share one table of keys
             yield from _keys(hints[f.name], f"{prefix}{f.name}.")
         else:
@@ -28,7 +28,7 @@ def test_every_config_key_is_documented():
     text = open(os.path.join(DOCS, "config.md"), encoding="utf-8").read()
     keys = list(_keys(RunConfig))
     keys += [f"model.{f.name}" for name in list_models() for f in dataclasses.fields(get_model_spec(name).options)]
-    keys += [f.name for f in dataclasses.fields(TrainConfig)]
+    keys += [f.name for f in dataclasses.fields(PretrainConfig)]  # TrainConfig's keys and pretrain's own
     missing = [k for k in keys if f"`{k}`" not in text]
     assert not missing, f"undocumented config keys: {missing}"
 

@@ -8,14 +8,14 @@ import pytest
 import torch
 from toys import TinyEncoderDecoder, ToyTask
 
-import netadapt.engine
-from netadapt.config import config_from_dict
-from netadapt.engine import NetAdapt, score_proposal
+import netadapt.pruning.engine
 from netadapt.errors import ConfigError
-from netadapt.groups import channel_groups
 from netadapt.oracles.macs import MacsOracle
-from netadapt.schedule import ReductionSchedule
-from netadapt.search import candidate_widths, search_width
+from netadapt.pruning.engine import NetAdapt, score_proposal
+from netadapt.pruning.groups import channel_groups
+from netadapt.pruning.schedule import ReductionSchedule
+from netadapt.pruning.search import candidate_widths, search_width
+from netadapt.runs.config import config_from_dict
 
 EXAMPLE = torch.randn(1, 3, 16, 16)
 
@@ -119,13 +119,13 @@ def test_a_failing_proposal_is_recorded_and_the_run_goes_on(tmp_path, monkeypatc
     task = ToyTask(fail_when=lambda out: out.requires_grad and _skip_pruned[0])
     cfg = toy_config(max_iterations=1, initial_reduction=0.05)
     eng = engine(cfg, task)
-    original = netadapt.engine.evaluate_proposal
+    original = netadapt.pruning.engine.evaluate_proposal
 
     def evaluate(job, context):
         _skip_pruned[0] = job.proposal.group.startswith("enc1")
         return original(job, context)
 
-    monkeypatch.setattr(netadapt.engine, "evaluate_proposal", evaluate)
+    monkeypatch.setattr(netadapt.pruning.engine, "evaluate_proposal", evaluate)
     eng.run(tmp_path / "run")
     proposals = pd.read_csv(tmp_path / "run" / "proposals.csv").set_index("group")
     assert proposals.loc["enc1.0+dec1.0", "status"] == "failed"
@@ -146,7 +146,7 @@ def test_resume_after_a_kill_reaches_the_same_widths(tmp_path, monkeypatch):
 
     eng = engine(cfg)
     calls = [0]
-    original = netadapt.engine.evaluate_proposal
+    original = netadapt.pruning.engine.evaluate_proposal
 
     def dying(job, context):
         calls[0] += 1
@@ -155,7 +155,7 @@ def test_resume_after_a_kill_reaches_the_same_widths(tmp_path, monkeypatch):
         return original(job, context)
 
     with monkeypatch.context() as patch:
-        patch.setattr(netadapt.engine, "evaluate_proposal", dying)
+        patch.setattr(netadapt.pruning.engine, "evaluate_proposal", dying)
         with pytest.raises(Kill):
             eng.run(tmp_path / "killed")
     assert len(pd.read_csv(tmp_path / "killed" / "history.csv")) == 1
@@ -222,8 +222,8 @@ def test_restore_rebuilds_a_concatenated_group_with_each_producers_share():
     import copy
 
     from netadapt import create_model
-    from netadapt.engine import restore_pruned
-    from netadapt.groups import keep_indices, prune_group
+    from netadapt.pruning.engine import restore_pruned
+    from netadapt.pruning.groups import keep_indices, prune_group
 
     x = torch.randn(1, 3, 64, 64)
     reference = create_model(config_from_dict({"model": {"skip": "concat"}, "input_size": [64, 64]}))

@@ -13,14 +13,15 @@ import pytest
 import torch
 from toys import TinyEncoderDecoder, ToyTask
 
-import netadapt.engine
+import netadapt.pruning.engine
 from netadapt import NetAdapt, create_model, create_oracle, create_task, load_config
-from netadapt.config import ExecutorConfig, config_from_dict
 from netadapt.errors import ConfigError
-from netadapt.executors import SequentialExecutor, create_executor
-from netadapt.groups import channel_groups
 from netadapt.oracles.macs import MacsOracle
-from netadapt.proposal import IterationContext, Proposal, ProposalJob, evaluate_proposal
+from netadapt.plugins.executors import create_executor
+from netadapt.pruning.executors import SequentialExecutor
+from netadapt.pruning.groups import channel_groups
+from netadapt.pruning.proposal import IterationContext, Proposal, ProposalJob, evaluate_proposal
+from netadapt.runs.config import ExecutorConfig, config_from_dict
 
 EXAMPLE = torch.randn(1, 3, 16, 16)
 
@@ -127,7 +128,7 @@ def test_a_remote_executor_runs_jobs_from_the_config_alone(tmp_path, monkeypatch
         seen.append((context.task, {t.device.type for t in context.parent.state_dict().values()}))
         return evaluate_proposal(job, context)
 
-    monkeypatch.setattr(netadapt.engine, "evaluate_proposal", evaluate)
+    monkeypatch.setattr(netadapt.pruning.engine, "evaluate_proposal", evaluate)
     cfg = load_config("experiments/fastdepth-quick.yaml", [*QUICK, "netadapt.max_iterations=1",
                                                             "netadapt.short_term.steps=1", "pretrain.steps=0"])
     NetAdapt(create_model(cfg), create_task(cfg), create_oracle(cfg), cfg, executor=RemoteSequentialExecutor(),
@@ -229,7 +230,7 @@ def always_dies(group):
 def test_a_killed_worker_is_retried_and_the_run_completes(sequential_run, tmp_path, monkeypatch):
     clean, clean_dir = sequential_run
     victim = proposals(clean_dir)["group"][0]
-    monkeypatch.setattr(netadapt.engine, "evaluate_proposal", dies_on_first_attempt(victim, tmp_path))
+    monkeypatch.setattr(netadapt.pruning.engine, "evaluate_proposal", dies_on_first_attempt(victim, tmp_path))
     result = quick_run(tmp_path / "ray", "executor.name=ray", "executor.max_retries=1")
     assert (tmp_path / f"0-{victim}").exists()  # the first attempt did die
     assert (proposals(tmp_path / "ray")["status"] == "done").all()
@@ -239,7 +240,7 @@ def test_a_killed_worker_is_retried_and_the_run_completes(sequential_run, tmp_pa
 def test_a_task_that_always_dies_ends_as_a_failed_proposal(sequential_run, tmp_path, monkeypatch):
     _, clean_dir = sequential_run
     victim = proposals(clean_dir)["group"][0]
-    monkeypatch.setattr(netadapt.engine, "evaluate_proposal", always_dies(victim))
+    monkeypatch.setattr(netadapt.pruning.engine, "evaluate_proposal", always_dies(victim))
     result = quick_run(tmp_path / "ray", "executor.name=ray", "executor.max_retries=1",
                        "netadapt.max_iterations=1")
     rows = proposals(tmp_path / "ray").set_index("group")
@@ -250,7 +251,7 @@ def test_a_task_that_always_dies_ends_as_a_failed_proposal(sequential_run, tmp_p
 
 
 def ray_executor(**settings):
-    from netadapt.ray_executor import RayExecutor
+    from netadapt.pruning.ray_executor import RayExecutor
 
     return RayExecutor(ExecutorConfig(name="ray", **settings))
 
@@ -326,9 +327,9 @@ def test_an_interrupted_ray_run_resumes_to_the_same_widths(sequential_run, tmp_p
 
 
 def test_a_run_resumes_on_another_executor_but_not_with_another_result_setting(tmp_path):
-    from netadapt.config import config_from_dict, dump_config
     from netadapt.errors import ConfigError
-    from netadapt.rundir import RunDir
+    from netadapt.runs.config import config_from_dict, dump_config
+    from netadapt.runs.rundir import RunDir
 
     sequential = config_from_dict({"seed": 1})
     on_ray = config_from_dict({"seed": 1, "executor": {"name": "ray", "num_cpus": 2}})

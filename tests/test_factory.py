@@ -6,9 +6,9 @@ import textwrap
 import pytest
 import torch
 
-from netadapt.config import config_from_dict, dump_config, load_config
+from netadapt import create_model
 from netadapt.errors import ConfigError, ModelError
-from netadapt.models import create_model
+from netadapt.runs.config import config_from_dict, dump_config, load_config
 from netadapt.tasks import create_task
 
 

@@ -18,12 +18,12 @@ import yaml
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from netadapt.checkpoint import read_checkpoint, save_checkpoint
-from netadapt.config import RunConfig, load_config
 from netadapt.errors import ConfigError, ModelError
 from netadapt.io import IntegrityError, checksum_path, write_bytes_checked
-from netadapt.oracles.lut import LatencyTable
-from netadapt.rundir import HISTORY_COLUMNS, read_rows
+from netadapt.latency.table import LatencyTable
+from netadapt.runs.checkpoint import read_checkpoint, save_checkpoint
+from netadapt.runs.config import RunConfig, load_config
+from netadapt.runs.rundir import HISTORY_COLUMNS, read_rows
 
 REPO = Path(__file__).resolve().parent.parent
 WORK = Path(tempfile.mkdtemp(prefix="netadapt-fuzz-"))  # one scratch folder; hypothesis reruns share it
@@ -121,7 +121,7 @@ ORIGINAL_HISTORY = ("iteration,group,width,widths,resource,target,score,seconds,
 
 
 def small_checkpoint() -> bytes:
-    from netadapt.config import config_from_dict
+    from netadapt.runs.config import config_from_dict
 
     path = WORK / "seed.pt"
     save_checkpoint(path, torch.nn.Conv2d(3, 4, 1), config_from_dict({}).model, extra={"prune_history": []})

@@ -7,9 +7,9 @@ import torch
 from torch import nn
 
 from netadapt import create_model
-from netadapt.config import config_from_dict
-from netadapt.groups import UnsupportedOpError, channel_groups, channel_importance, prune_group
 from netadapt.models.resnet import BasicBlock
+from netadapt.pruning.groups import UnsupportedOpError, channel_groups, channel_importance, prune_group
+from netadapt.runs.config import config_from_dict
 
 X = torch.randn(1, 3, 64, 64)
 

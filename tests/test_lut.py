@@ -5,7 +5,9 @@ import json
 
 import pytest
 
-from netadapt.build_lut import (
+from netadapt import create_model
+from netadapt.errors import ConfigError
+from netadapt.latency.build_lut import (
     axis_points,
     couple_widths,
     enumerate_signatures,
@@ -14,11 +16,10 @@ from netadapt.build_lut import (
     random_widths,
     reference_widths,
 )
-from netadapt.config import config_from_dict
-from netadapt.errors import ConfigError
-from netadapt.models import create_model
-from netadapt.oracles.lut import Calibration, LatencyTable, LutOracle, TableEntry, TableMeta
-from netadapt.signatures import LayerSignature, trace_signatures
+from netadapt.latency.signatures import LayerSignature, trace_signatures
+from netadapt.latency.table import Calibration, LatencyTable, TableEntry, TableMeta
+from netadapt.oracles.lut import LutOracle
+from netadapt.runs.config import config_from_dict
 
 TINY_WIDTHS = [8, 16, 16, 24, 16, 16, 16, 16, 16, 16, 16, 16, 32, 32, 16, 16, 24, 16, 8]
 
@@ -205,7 +206,7 @@ def test_fit_calibration_recovers_known_scales():
 
 
 def test_fidelity_metrics_on_known_predictions(tmp_path):
-    from netadapt.fidelity import FidelityResult, plot_fidelity
+    from netadapt.latency.fidelity import FidelityResult, plot_fidelity
 
     measured = [10.0, 20.0, 30.0, 40.0]
     lut = [10.4, 19.0, 33.5, 40.0]  # errors 4%, 5%, 11.7%, 0%
@@ -238,7 +239,7 @@ def test_table_without_signature_clock_reads_as_wall_time_and_kernel_round_trips
 
 
 def test_rebuild_does_not_reuse_entries_timed_on_another_clock(tmp_path):
-    from netadapt.build_lut import BuildOptions, _backend_version, _reusable
+    from netadapt.latency.build_lut import BuildOptions, _backend_version, _reusable
 
     cfg = tiny_config()
     table_meta = meta(backend_version=_backend_version("onnxruntime"), signature_clock="wall")
@@ -262,7 +263,7 @@ def _profile(runs):
 
 
 def test_kernel_samples_sum_each_runs_kernels_without_layout_reorders():
-    from netadapt.runtimes.ort_timer import kernel_samples
+    from netadapt.latency.runtimes.ort_timer import kernel_samples
 
     events = _profile([[("ReorderInput", 50), ("Conv", 300), ("ReorderOutput", 40)], [("Conv", 200)],
                        [("Resize", 30), ("Add", 20)]])
@@ -270,7 +271,7 @@ def test_kernel_samples_sum_each_runs_kernels_without_layout_reorders():
 
 
 def test_kernel_clock_reports_only_the_timed_calls():
-    from netadapt.runtimes.onnx import signature_onnx, time_onnx_models
+    from netadapt.latency.runtimes.onnx import signature_onnx, time_onnx_models
 
     timings = time_onnx_models([signature_onnx(pw(16, 16)), signature_onnx(dw(16))], threads=1, warmup=2,
                                repeats=6, rounds=2, clock="kernel")
@@ -281,7 +282,7 @@ def test_kernel_clock_reports_only_the_timed_calls():
 
 
 def test_paired_reduction_cancels_drift_between_rounds():
-    from netadapt.fidelity import paired_reduction
+    from netadapt.latency.fidelity import paired_reduction
 
     parent = [[10.0, 10.2], [15.0, 15.2], [12.0, 12.2]]  # the machine slows down in round 2
     kid = [[9.0, 9.2], [14.0, 14.2], [11.0, 11.2]]
@@ -289,7 +290,7 @@ def test_paired_reduction_cancels_drift_between_rounds():
 
 
 def test_reduction_noise_floor_scales_null_noise_by_each_measured_reduction():
-    from netadapt.fidelity import FidelityResult, reduction_noise_floor
+    from netadapt.latency.fidelity import FidelityResult, reduction_noise_floor
 
     result = FidelityResult(widths=[(8,)] * 2, measured=[10.0, 20.0], predicted={"lut": [10.0, 20.0]},
                             neighbour_parent=[0, 1], neighbour_measured=[9.0, 19.9],
@@ -303,7 +304,7 @@ def test_reduction_noise_floor_scales_null_noise_by_each_measured_reduction():
 
 
 def test_fidelity_json_round_trip_and_rescore_with_another_table():
-    from netadapt.fidelity import FidelityResult, rescore, result_from_json, result_to_json
+    from netadapt.latency.fidelity import FidelityResult, rescore, result_from_json, result_to_json
 
     cfg = tiny_config()
     template = model_template(cfg)
@@ -323,7 +324,7 @@ def test_fidelity_json_round_trip_and_rescore_with_another_table():
 def test_fit_calibration_keeps_the_form_with_the_lower_leave_one_out_error():
     import numpy as np
 
-    from netadapt.build_lut import _loo_mape
+    from netadapt.latency.build_lut import _loo_mape
 
     add = LayerSignature("add", 16, 16, height=14, width=14)
     table = LatencyTable(meta(), [entry(pw(16, 16), 1.0), entry(dw(16), 1.0), entry(add, 1.0)])

@@ -6,7 +6,7 @@ import sys
 
 import pytest
 
-from netadapt.memory import ONEDNN_CACHE_VARIABLE
+from netadapt.runs.memory import ONEDNN_CACHE_VARIABLE
 
 # 300 input shapes of one convolution, two oneDNN primitives each (600 in all), then the first shape again:
 # its primitives are rebuilt only if the cache held fewer than 600.
@@ -39,7 +39,7 @@ def test_importing_netadapt_bounds_the_cache_unless_the_environment_sets_it(capa
 # 200 MB of heap blocks freed under a live one, which keeps glibc from shrinking the heap by itself.
 HEAP = """
 import os
-from netadapt.memory import release_freed_memory
+from netadapt.runs.memory import release_freed_memory
 def rss_mb():
     return int(open("/proc/self/statm").read().split()[1]) * os.sysconf("SC_PAGE_SIZE") / 2**20
 blocks = [bytearray(2000) for _ in range(100_000)]

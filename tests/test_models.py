@@ -7,10 +7,10 @@ import torch
 from torch.utils.flop_counter import FlopCounterMode
 
 from netadapt import create_model, list_models
-from netadapt.checkpoint import load_checkpoint_into, save_checkpoint
 from netadapt.complexity import count_complexity
-from netadapt.config import config_from_dict
 from netadapt.errors import ConfigError, ModelError
+from netadapt.runs.checkpoint import load_checkpoint_into, save_checkpoint
+from netadapt.runs.config import config_from_dict
 
 PAPER_PRUNED = [16, 56, 88, 120, 144, 256, 408, 376, 272, 288, 296, 328, 480, 512, 200, 256, 120, 56, 16]
 

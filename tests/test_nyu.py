@@ -225,8 +225,8 @@ def test_unreadable_file_message(tmp_path):
 
 
 def test_create_dataset_reads_nyu_through_the_config(tmp_path):
-    from netadapt.config import config_from_dict
     from netadapt.data import create_dataset
+    from netadapt.runs.config import config_from_dict
 
     root = tmp_path / "nyu"
     for s in range(3):

@@ -2,11 +2,11 @@
 
 import pytest
 
-from netadapt.config import config_from_dict
+from netadapt import create_model
 from netadapt.errors import ConfigError
-from netadapt.models import create_model
+from netadapt.latency.roofline import PAPER_PRUNED_WIDTHS
 from netadapt.oracles import Oracle, create_oracle, list_oracles
-from netadapt.oracles.roofline import PAPER_PRUNED_WIDTHS
+from netadapt.runs.config import config_from_dict
 
 
 def fastdepth(**model):
@@ -57,10 +57,10 @@ def test_torch_signature_module_and_onnx_model_compute_the_same_shapes():
     import numpy as np
     import torch
 
-    from netadapt.runtimes.onnx import signature_onnx
-    from netadapt.runtimes.ort_timer import make_session, random_feed
-    from netadapt.runtimes.torch import signature_module
-    from netadapt.signatures import LayerSignature
+    from netadapt.latency.runtimes.onnx import signature_onnx
+    from netadapt.latency.runtimes.ort_timer import make_session, random_feed
+    from netadapt.latency.runtimes.torch import signature_module
+    from netadapt.latency.signatures import LayerSignature
 
     for sig in [LayerSignature("conv", 8, 16, 3, 2, 1, 16, 16, 1, "bn+relu6"),
                 LayerSignature("conv", 8, 8, 5, 1, 8, 16, 16, 1, "bn+relu"),
@@ -77,7 +77,7 @@ def test_torch_signature_module_and_onnx_model_compute_the_same_shapes():
 
 
 def test_profile_fills_resource_from_the_chosen_oracle():
-    from netadapt.profile import profile_config
+    from netadapt.app.profile import profile_config
 
     report = profile_config(fastdepth(), oracle="params")
     assert report["resource"]["unit"] == "weights"

@@ -25,9 +25,6 @@ import torch
 from toys import TinyEncoderDecoder, ToyTask
 
 from netadapt import interrupt
-from netadapt.checkpoint import payload_checksum, read_checkpoint, save_checkpoint
-from netadapt.config import config_from_dict
-from netadapt.engine import NetAdapt
 from netadapt.errors import ConfigError, ModelError
 from netadapt.interrupt import Interrupted, deferred, handle_signals
 from netadapt.io import (
@@ -40,10 +37,13 @@ from netadapt.io import (
     write_bytes_checked,
     write_text_atomic,
 )
-from netadapt.lock import LOCK_NAME, LockHolder, RunLock, RunLocked
-from netadapt.oracles.lut import LatencyTable
+from netadapt.latency.table import LatencyTable
 from netadapt.oracles.macs import MacsOracle
-from netadapt.rundir import HISTORY_COLUMNS, PROPOSAL_COLUMNS, RunDir, read_rows, write_rows
+from netadapt.pruning.engine import NetAdapt
+from netadapt.runs.checkpoint import payload_checksum, read_checkpoint, save_checkpoint
+from netadapt.runs.config import config_from_dict
+from netadapt.runs.lock import LOCK_NAME, LockHolder, RunLock, RunLocked
+from netadapt.runs.rundir import HISTORY_COLUMNS, PROPOSAL_COLUMNS, RunDir, read_rows, write_rows
 
 TESTS = Path(__file__).resolve().parent
 REPO = TESTS.parent
@@ -280,7 +280,7 @@ def test_a_checkpoint_holding_pickled_objects_is_refused(tmp_path, obj, what):
         read_checkpoint(path)
     assert str(info.value) == (f"{path}: refused: the file holds {what}, and netadapt never unpickles code from a "
                                f"file (only tensors, numbers, strings, lists and dicts); save the model's "
-                               f"state_dict with netadapt.checkpoint.save_checkpoint from a Python session you "
+                               f"state_dict with netadapt.runs.checkpoint.save_checkpoint from a Python session you "
                                f"trust")
 
 
@@ -356,7 +356,7 @@ def test_a_table_edited_by_hand_into_other_valid_data_is_accepted(tmp_path):
 
 # ----- the lock --------------------------------------------------------------------------------------------------
 def hold_lock_in_a_subprocess(run_dir: Path) -> subprocess.Popen:
-    code = ("import sys; from netadapt.lock import RunLock; RunLock(sys.argv[1]).acquire(); print('held', "
+    code = ("import sys; from netadapt.runs.lock import RunLock; RunLock(sys.argv[1]).acquire(); print('held', "
             "flush=True); sys.stdin.read()")
     proc = subprocess.Popen([sys.executable, "-c", code, str(run_dir)], stdin=subprocess.PIPE,
                             stdout=subprocess.PIPE, text=True)
@@ -493,7 +493,7 @@ sys.path.insert(0, os.environ["KILLTEST_TESTS"])
 import torch
 from toys import TinyEncoderDecoder, ToyTask
 
-import netadapt.engine
+import netadapt.pruning.engine
 import netadapt.io
 from netadapt.models import register_model
 from netadapt.tasks import register_task
@@ -553,7 +553,7 @@ def hooked_write_all(fh, data):
 
 
 netadapt.io._write_all = hooked_write_all
-finetune = netadapt.engine.finetune
+finetune = netadapt.pruning.engine.finetune
 
 
 def hooked_finetune(*args, **kwargs):
@@ -569,8 +569,8 @@ def hooked_finetune(*args, **kwargs):
     return result
 
 
-netadapt.engine.finetune = hooked_finetune
-from netadapt.cli import main  # noqa: E402
+netadapt.pruning.engine.finetune = hooked_finetune
+from netadapt.app.cli import main  # noqa: E402
 
 event("start")
 sys.exit(main(sys.argv[1:]))

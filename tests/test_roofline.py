@@ -4,7 +4,7 @@ import json
 
 import pytest
 
-from netadapt.oracles.roofline import (
+from netadapt.latency.roofline import (
     CALIBRATION_ROWS,
     PAPER_TX2_TVM_MS,
     TX2_CPU,

@@ -3,10 +3,10 @@
 import pytest
 import torch
 
-from netadapt.config import config_from_dict, load_config
+from netadapt import create_model
 from netadapt.errors import ConfigError, ModelError
-from netadapt.models import create_model
-from netadapt.signatures import trace_signatures
+from netadapt.latency.signatures import trace_signatures
+from netadapt.runs.config import config_from_dict, load_config
 from netadapt.tasks import create_task
 from netadapt.tasks.segmentation import confusion_matrix, segmentation_metrics
 

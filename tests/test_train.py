@@ -9,10 +9,10 @@ import pytest
 import torch
 
 from netadapt import create_model
-from netadapt.cli import main
-from netadapt.config import TrainConfig, config_from_dict
+from netadapt.app.cli import main
+from netadapt.pruning.finetune import TrainingDiverged, finetune, lr_factor
+from netadapt.runs.config import TrainConfig, config_from_dict
 from netadapt.tasks import create_task
-from netadapt.train import TrainingDiverged, finetune, lr_factor
 
 SMALL = {
     "input_size": [64, 64],
@@ -111,7 +111,7 @@ def test_two_processes_train_the_same_reference(write_yaml, tmp_path):
     states = []
     for name in ("a", "b"):  # separate processes: nothing shared but the config
         out = tmp_path / name
-        subprocess.run([sys.executable, "-m", "netadapt.cli", "train", path, "--out", str(out)], check=True,
+        subprocess.run([sys.executable, "-m", "netadapt.app.cli", "train", path, "--out", str(out)], check=True,
                        capture_output=True)
         states.append(torch.load(out / "model.pt", weights_only=True)["state_dict"])
     assert states[0].keys() == states[1].keys()
@@ -161,7 +161,7 @@ def test_train_writes_a_learning_curve_and_resumes_after_a_kill(write_yaml, tmp_
     assert [line.split(",")[0] for line in curve[1:]] == ["2", "4", "6"]
     assert set(json.loads((whole / "metrics.json").read_text())["test"]) >= {"delta1", "rmse"}
     # A training killed right after its second scored step.
-    import netadapt.reference as reference
+    import netadapt.app.reference as reference
 
     save_state = reference._save_state
 

@@ -4,12 +4,11 @@ import pytest
 import torch
 from torch import nn
 
-from netadapt import channel_groups, prune_group
+from netadapt import channel_groups, create_model, prune_group
 from netadapt.complexity import count_complexity
-from netadapt.config import config_from_dict
-from netadapt.groups import UnsupportedOpError
-from netadapt.models import create_model
 from netadapt.oracles.macs import MacsOracle
+from netadapt.pruning.groups import UnsupportedOpError
+from netadapt.runs.config import config_from_dict
 
 SIZE = (64, 64)
 

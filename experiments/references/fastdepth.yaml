@@ -22,7 +22,7 @@ task:
   name: depth
   metric: delta1
 pretrain:
-  steps: 12000
+  steps: 8000
   batch_size: 8
   optimizer: adamw
   lr: 0.001

@@ -16,8 +16,8 @@ from torch import nn
 from netadapt.errors import ConfigError
 from netadapt.models.decoders import DECODER_BLOCKS, DECODER_WIDTHS
 from netadapt.models.mobilenet import MOBILENET_WIDTHS, MobileNetEncoder
-from netadapt.models.registry import register_model
 from netadapt.models.resnet import ResNetEncoder
+from netadapt.plugins.models import register_model
 
 __all__ = ["FastDepthOptions", "FastDepth", "DEFAULT_WIDTHS", "SKIP_PAIRS", "check_fastdepth", "build_fastdepth"]
 

@@ -17,7 +17,7 @@ from torch import nn
 
 from netadapt.errors import ConfigError
 from netadapt.models.layers import ConvBNAct
-from netadapt.models.registry import register_model
+from netadapt.plugins.models import register_model
 
 __all__ = ["UNetOptions", "UNet", "ResidualBlock", "unet_widths", "RESIDUAL_PAIRS", "check_unet", "build_unet"]
 

@@ -1,6 +1,7 @@
-"""Resource oracles: what a network costs (MACs, weights, latency), behind one interface."""
+"""Resource oracles: what a network costs (MACs, weights, measured or table-predicted latency), as thin
+adapters over netadapt.complexity and netadapt.latency behind one interface (netadapt.plugins.oracles)."""
 
 from netadapt.oracles import latency, lut, macs  # noqa: F401  (registers latency, lut, macs, params)
-from netadapt.oracles.registry import Oracle, create_oracle, list_oracles, register_oracle
+from netadapt.plugins.oracles import Oracle, create_oracle, list_oracles, register_oracle
 
 __all__ = ["Oracle", "create_oracle", "list_oracles", "register_oracle"]

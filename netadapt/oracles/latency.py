@@ -13,10 +13,10 @@ from typing import TYPE_CHECKING, Any
 
 from torch import nn
 
-from netadapt.oracles.registry import register_oracle
+from netadapt.plugins.oracles import register_oracle
 
 if TYPE_CHECKING:  # onnxruntime is imported only when something is timed
-    from netadapt.runtimes.ort_timer import Timing
+    from netadapt.latency.runtimes.ort_timer import Timing
 
 __all__ = ["LatencyOracle"]
 
@@ -38,11 +38,11 @@ class LatencyOracle:
     def measure_many(self, models: list[nn.Module]) -> list[Timing]:
         """Time several models interleaved in rounds, so drift of a shared machine touches all alike."""
         if self.backend == "onnxruntime":
-            from netadapt.runtimes.onnx import export_onnx, time_onnx_models
+            from netadapt.latency.runtimes.onnx import export_onnx, time_onnx_models
 
             exported = [export_onnx(m, self.input_size) for m in models]
             return time_onnx_models(exported, self.threads, self.device, self.warmup, self.repeats, self.rounds)
-        from netadapt.runtimes.torch import time_torch_models
+        from netadapt.latency.runtimes.torch import time_torch_models
 
         shapes = [[(1, 3, *self.input_size)]] * len(models)
         return time_torch_models(models, shapes, self.threads, self.device, self.warmup, self.repeats,

@@ -8,7 +8,7 @@ from typing import ClassVar
 from torch import nn
 
 from netadapt.complexity import count_complexity
-from netadapt.oracles.registry import register_oracle
+from netadapt.plugins.oracles import register_oracle
 
 __all__ = ["CountingOracle", "MacsOracle", "ParamsOracle"]
 

@@ -15,8 +15,8 @@ import torch
 from torch import nn
 from torch.utils.data import Dataset
 
+from netadapt.plugins.tasks import register_task
 from netadapt.tasks.evaluation import eval_batches
-from netadapt.tasks.registry import register_task
 
 __all__ = ["DEPTH_METRICS", "depth_metrics", "masked_l1_loss", "DepthTask", "HIGHER_IS_BETTER"]
 

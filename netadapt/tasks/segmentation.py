@@ -17,8 +17,8 @@ from torch.utils.data import Dataset
 
 from netadapt.data.synthetic import CLASS_NAMES
 from netadapt.errors import ModelError
+from netadapt.plugins.tasks import register_task
 from netadapt.tasks.evaluation import eval_batches
-from netadapt.tasks.registry import register_task
 
 __all__ = ["SEGMENTATION_METRICS", "confusion_matrix", "segmentation_metrics", "SegmentationTask"]
 

@@ -1,0 +1,252 @@
+"""The `netadapt` command line. Errors are one line on stderr; exit 2 for bad input, 1 for a failed run.
+
+SIGINT and SIGTERM stop a command cleanly (exit 128 + the signal number: 130, 143); `netadapt run` then says
+how to resume. `netadapt run` holds its run directory's lock (run.lock) while it runs.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shlex
+import sys
+from pathlib import Path
+from typing import Callable
+
+from netadapt import __version__
+from netadapt.errors import NetadaptError
+from netadapt.interrupt import exit_code, handle_signals
+
+__all__ = ["main", "build_parser"]
+
+
+def _add_set(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+                        help="override a config key (dotted path, YAML value), e.g. --set model.encoder=resnet18")
+
+
+def _cmd_profile(args: argparse.Namespace) -> int:
+    from netadapt.app.profile import format_profile, profile_config
+    from netadapt.runs.config import load_config
+
+    cfg = load_config(args.config, args.overrides)
+    report = profile_config(cfg, oracle=args.oracle)
+    if args.json:
+        print(json.dumps(report))
+    else:
+        print(format_profile(report, title=f"{args.config}  ({cfg.model.name}, input {list(cfg.input_size)})"))
+    return 0
+
+
+def _cmd_train(args: argparse.Namespace) -> int:
+    from netadapt.app.reference import train_reference
+    from netadapt.runs.config import load_config
+
+    cfg = load_config(args.config, args.overrides)
+    out = args.out or f"runs/{cfg.name}/reference"
+    summary = train_reference(cfg, out, resume=args.resume)
+    val = summary["val"]
+    print(f"trained {summary['steps']} steps in {summary['seconds']:.0f} s ({summary['images_per_s']:.1f} img/s); "
+          f"val delta1 {val['delta1']:.3f}, rmse {val['rmse']:.3f} m")
+    print(f"checkpoint: {out}/model.pt")
+    return 0
+
+
+def _cmd_eval(args: argparse.Namespace) -> int:
+    from netadapt.app.reference import evaluate_checkpoint
+    from netadapt.runs.config import load_config
+
+    cfg = load_config(args.config, args.overrides)
+    metrics = evaluate_checkpoint(cfg, args.checkpoint, split=args.split)
+    if args.json:
+        print(json.dumps(metrics))
+    else:
+        print(f"{args.checkpoint} on the {args.split} split:")
+        for key, value in metrics.items():
+            print(f"  {key:<7} {value:.4f}")
+    return 0
+
+
+def _cmd_build_lut(args: argparse.Namespace) -> int:
+    from netadapt.latency.build_lut import BuildOptions, build_table, import_measurements, write_bundle
+    from netadapt.runs.config import load_config
+
+    cfg = load_config(args.config, args.overrides)
+    opts = BuildOptions.from_config(cfg, backend=args.backend, device=args.device, threads=args.threads)
+    log = (lambda msg: None) if args.json else (lambda msg: print(msg, file=sys.stderr, flush=True))
+    if args.bundle:
+        folder = write_bundle(cfg, opts, args.bundle)
+        print(f"wrote bundle {folder}: run 'python3 measure.py --threads {opts.threads}' there, then "
+              f"'netadapt build-lut {args.config} --import measured.csv'")
+        return 0
+    if args.import_csv:
+        table, report = import_measurements(cfg, args.import_csv, args.out, opts)
+    else:
+        table, report = build_table(cfg, opts, args.out, progress=log)
+    log(f"table {report.table_path}: {report.signatures} signatures ({report.measured} measured, "
+        f"{report.reused} reused), calibrated on {report.networks} networks "
+        f"(fit MAPE {report.calibration.fit_mape or 0:.1%}) in {report.seconds:.0f} s")
+    if not args.validate:
+        if args.json:
+            print(json.dumps({"table": report.table_path, "signatures": report.signatures,
+                              "measured": report.measured, "seconds": round(report.seconds, 1)}))
+        return 0
+    from pathlib import Path
+
+    from netadapt.io import write_json_atomic
+    from netadapt.latency.fidelity import format_fidelity, plot_fidelity, result_to_json, validate_table
+
+    result = validate_table(cfg, table, args.validate, opts, progress=log)
+    stem = Path(report.table_path).with_suffix("")
+    plot_fidelity(result, f"{stem}-fidelity.png", title=f"{cfg.name}: {opts.backend}, {opts.threads} threads")
+    write_json_atomic(f"{stem}-fidelity.json", result_to_json(result))
+    log(f"fidelity report: {stem}-fidelity.json, plot {stem}-fidelity.png")
+    if args.json:
+        print(json.dumps(result.summary()))
+    else:
+        print(format_fidelity(result))
+    return 0
+
+
+def _resume_command(args: argparse.Namespace, out: Path) -> str:
+    argv = ["netadapt", "run", args.config, "--out", str(out), "--resume"]
+    argv += [part for item in args.overrides for part in ("--set", item)]
+    return " ".join(shlex.quote(part) for part in argv)
+
+
+def _cmd_run(args: argparse.Namespace) -> int:
+    from netadapt.app.run import format_summary, run_experiment
+    from netadapt.io import WriteFailed
+    from netadapt.runs.config import load_config
+    from netadapt.runs.lock import RunLock
+
+    cfg = load_config(args.config, args.overrides)
+    out = Path(args.out or f"runs/{cfg.name}")
+    created = not out.exists()
+    lock = RunLock(out)
+    try:
+        with lock:
+            if lock.taken_over is not None:
+                print(f"netadapt: note: took over the lock of {lock.taken_over.describe()}, which is no longer "
+                      f"running", file=sys.stderr)
+            result = run_experiment(cfg, out, resume=args.resume, force=args.force)
+    except KeyboardInterrupt as err:
+        by = f" by {err.signal_name}" if hasattr(err, "signal_name") else ""
+        if (out / "config.yaml").is_file():
+            print(f"netadapt: interrupted{by}; the run stopped cleanly, resume it with: "
+                  f"{_resume_command(args, out)}", file=sys.stderr)
+        else:
+            print(f"netadapt: interrupted{by} before the run started; nothing to resume", file=sys.stderr)
+        return exit_code(err)
+    except WriteFailed as err:
+        raise WriteFailed(f"{err} (resume with: {_resume_command(args, out)})", err.errno) from None
+    finally:
+        if created and out.is_dir() and not any(out.iterdir()):
+            out.rmdir()  # refused before writing anything: leave no empty directory behind
+    print(format_summary(result.summary, out))
+    return 0
+
+
+def _cmd_plot(args: argparse.Namespace) -> int:
+    from netadapt.app.plots import plot_run
+
+    for path in plot_run(args.run_dir, args.what, args.out):
+        print(path)
+    return 0
+
+
+def _cmd_export(args: argparse.Namespace) -> int:
+    from netadapt.app.export import export_checkpoint
+
+    path = export_checkpoint(args.checkpoint, args.onnx)
+    print(path)
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="netadapt", description="Hardware-aware NetAdapt channel pruning.")
+    parser.add_argument("--version", action="version", version=f"netadapt {__version__}")
+    parser.add_argument("--debug", action="store_true", help="show the full traceback on errors")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
+
+    p = sub.add_parser("run", help="prune the configured network with NetAdapt")
+    p.add_argument("config", help="experiment YAML file")
+    p.add_argument("--out", default=None, help="run directory (default: runs/NAME)")
+    p.add_argument("--resume", action="store_true", help="continue the run in --out from where it stopped")
+    p.add_argument("--force", action="store_true", help="start over in an existing run directory")
+    _add_set(p)
+    p.set_defaults(func=_cmd_run)
+
+    p = sub.add_parser("plot", help="draw a run's channel profile and trajectory")
+    p.add_argument("run_dir", help="run directory")
+    p.add_argument("--what", default="all", choices=["channels", "trajectory", "examples", "all"])
+    p.add_argument("--out", default=None, help="output PNG (with --what channels or trajectory)")
+    p.set_defaults(func=_cmd_plot)
+
+    p = sub.add_parser("export", help="write a checkpoint as an ONNX model")
+    p.add_argument("checkpoint", help="checkpoint file (final.pt, ...)")
+    p.add_argument("--onnx", required=True, help="output .onnx path")
+    p.set_defaults(func=_cmd_export)
+
+    p = sub.add_parser("profile", help="per-layer weights and MACs of the configured model, and its resource")
+    p.add_argument("config", help="experiment YAML file")
+    _add_set(p)
+    p.add_argument("--oracle", default=None, help="resource oracle to report (default: resource.oracle)")
+    p.add_argument("--json", action="store_true", help="print one JSON object instead of a table")
+    p.set_defaults(func=_cmd_profile)
+
+    p = sub.add_parser("build-lut", help="measure a latency lookup table for the configured model and runtime")
+    p.add_argument("config", help="experiment YAML file")
+    _add_set(p)
+    p.add_argument("--backend", choices=["onnxruntime", "torch"], default=None,
+                   help="runtime to time under (default: resource.backend)")
+    p.add_argument("--device", choices=["cpu", "cuda"], default=None, help="default: resource.device")
+    p.add_argument("--threads", type=int, default=None, help="intra-op threads (default: resource.threads)")
+    p.add_argument("--out", default=None, help="table path latency_tables/NAME.csv (NAME.json is written beside)")
+    p.add_argument("--validate", type=int, default=0, metavar="N",
+                   help="then draw N random pruned shapes, measure and predict each, report fidelity")
+    p.add_argument("--json", action="store_true", help="print one JSON object (the fidelity summary with --validate)")
+    p.add_argument("--bundle", default=None, metavar="DIR",
+                   help="write a measuring bundle (ONNX blocks + a script needing only onnxruntime and numpy)")
+    p.add_argument("--import", dest="import_csv", default=None, metavar="CSV",
+                   help="build the table from the CSV a bundle's measure.py wrote")
+    p.set_defaults(func=_cmd_build_lut)
+
+    p = sub.add_parser("train", help="train the configured network with the pretrain settings")
+    p.add_argument("config", help="experiment YAML file")
+    _add_set(p)
+    p.add_argument("--out", default=None, help="output folder (default: runs/NAME/reference)")
+    p.add_argument("--resume", action="store_true",
+                   help="continue the training in --out from its last saved state (needs pretrain.eval_every)")
+    p.set_defaults(func=_cmd_train)
+
+    p = sub.add_parser("eval", help="metrics of a checkpoint on the test split")
+    p.add_argument("config", help="experiment YAML file (task and data)")
+    _add_set(p)
+    p.add_argument("--checkpoint", required=True, help="checkpoint file (model.pt, final.pt, ...)")
+    p.add_argument("--split", default="test", choices=["train", "val", "test"], help="split to evaluate")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.set_defaults(func=_cmd_eval)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    func: Callable[[argparse.Namespace], int] = args.func
+    try:
+        with handle_signals():
+            return func(args)
+    except NetadaptError as err:
+        if args.debug:
+            raise
+        print(f"netadapt: error: {err}", file=sys.stderr)
+        return err.exit_code
+    except KeyboardInterrupt as err:
+        by = f" by {err.signal_name}" if hasattr(err, "signal_name") else ""
+        print(f"netadapt: interrupted{by}", file=sys.stderr)
+        return exit_code(err)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,49 @@
+"""`netadapt profile`: the per-layer complexity table and the configured oracle's resource, as text or JSON."""
+
+from __future__ import annotations
+
+from typing import Any
+
+from netadapt.complexity import count_complexity
+from netadapt.oracles import create_oracle
+from netadapt.runs.checkpoint import create_model
+
+__all__ = ["profile_config", "format_profile"]
+
+
+def profile_config(cfg: Any, oracle: str | None = None) -> dict:
+    """The JSON object of DESIGN.md: total, encoder, decoder, layers, and resource from the chosen oracle."""
+    model = create_model(cfg)
+    report = count_complexity(model, tuple(cfg.input_size)).to_json()
+    chosen = create_oracle(cfg, oracle)
+    report["resource"] = {chosen.name: chosen.resource(model), "unit": chosen.unit}
+    return report
+
+
+def _si(value: float) -> str:
+    for scale, suffix in ((1e9, "G"), (1e6, "M"), (1e3, "k")):
+        if abs(value) >= scale:
+            return f"{value / scale:.3f} {suffix}"
+    return f"{value:.4g}"
+
+
+def format_profile(report: dict, title: str = "") -> str:
+    """A human-readable table of the report."""
+    rows = [("layer", "type", "in", "out", "weights", "MACs")]
+    for layer in report["layers"]:
+        rows.append((layer["name"], layer["type"], str(layer["in_channels"]), str(layer["out_channels"]),
+                     f"{layer['weights']:,}", f"{layer['macs']:,}"))
+    widths = [max(len(r[i]) for r in rows) for i in range(len(rows[0]))]
+    lines = [title] if title else []
+    for n, row in enumerate(rows):
+        lines.append("  ".join(c.ljust(w) if i < 2 else c.rjust(w) for i, (c, w) in enumerate(zip(row, widths))))
+        if n == 0:
+            lines.append("-" * len(lines[-1]))
+    lines.append("")
+    for part in ("encoder", "decoder", "total"):
+        if part in report:
+            lines.append(f"{part:<8} weights {_si(report[part]['weights']):>10}   MACs {_si(report[part]['macs']):>10}")
+    resource = report["resource"]
+    name = next(k for k in resource if k != "unit")
+    lines.append(f"resource ({name}): {_si(resource[name])} {resource['unit']}")
+    return "\n".join(lines)

@@ -1,0 +1,49 @@
+"""`netadapt run`: build the model, task and oracle a config names, prune with NetAdapt, draw the figures."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from netadapt.app.plots import plot_run
+from netadapt.oracles import create_oracle
+from netadapt.pruning.engine import NetAdapt, NetAdaptResult
+from netadapt.runs.checkpoint import create_model
+from netadapt.runs.config import RunConfig
+from netadapt.tasks import create_task
+
+__all__ = ["run_experiment", "format_summary"]
+
+
+def run_experiment(cfg: RunConfig, out_dir: str | Path, resume: bool = False, force: bool = False,
+                   progress: bool = True) -> NetAdaptResult:
+    model = create_model(cfg)
+    engine = NetAdapt(model, create_task(cfg), create_oracle(cfg), cfg, progress=progress)
+    result = engine.run(out_dir, resume=resume, force=force)
+    plot_run(out_dir, "all")
+    return result
+
+
+def _fmt(value: float, unit: str) -> str:
+    for scale, prefix in ((1e9, "G"), (1e6, "M"), (1e3, "k")):
+        if abs(value) >= scale and unit != "ms":
+            return f"{value / scale:.3f} {prefix}{unit}"
+    return f"{value:.3f} {unit}"
+
+
+def format_summary(summary: dict, out_dir: str | Path) -> str:
+    """The one-screen summary printed at the end of a run."""
+    unit = summary["unit"]
+    before, after = summary["resource_before"], summary["resource_after"]
+    lines = [
+        f"NetAdapt finished after {summary['iterations']} iterations ({summary['oracle']} oracle)",
+        f"  resource   {_fmt(before, unit):>16} -> {_fmt(after, unit):>16}   ({before / max(after, 1e-12):.2f}x, "
+        f"budget {_fmt(summary['budget'], unit)})",
+    ]
+    if summary.get("latency_before_ms") is not None:
+        lb, la = summary["latency_before_ms"], summary["latency_after_ms"]
+        lines.append(f"  latency    {lb:>13.2f} ms -> {la:>13.2f} ms   ({lb / la:.2f}x, measured end to end)")
+    lines.append("  test split metrics (before -> after):")
+    for key, value in summary["test_before"].items():
+        lines.append(f"    {key:<8} {value:>8.4f} -> {summary['test_after'][key]:>8.4f}")
+    lines.append(f"  outputs in {out_dir}: final.pt, final.onnx, widths.json, channels.png, trajectory.png")
+    return "\n".join(lines)

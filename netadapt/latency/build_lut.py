@@ -1,0 +1,530 @@
+"""`netadapt build-lut`: enumerate the layer signatures pruning can reach, time them, calibrate, write a table.
+
+Steps: (1) trace the configured model once into a widths template; (2) for every signature family, the channel
+counts pruning can reach (multiples of `granularity` up to the configured width) on a grid that is dense along
+a line (depthwise, resize, add) and coarse in in x out for dense convs, interpolated in between; (3) time each
+signature alone, as a one-kernel ONNX model (or torch module), reusing what an existing table at --out holds;
+(4) time a few whole random pruned networks and fit the calibration from isolated kernel times to whole-network
+latency. A device that cannot install netadapt gets a bundle (`--bundle DIR`) of the same ONNX models and a
+script needing only onnxruntime and numpy; `--import CSV` turns its output into the same table.
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import json
+import platform
+import shutil
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+
+from netadapt.errors import ConfigError
+from netadapt.io import write_json_atomic
+from netadapt.latency.signatures import SIGNATURE_FIELDS, LayerSignature, WidthsTemplate, widths_template
+from netadapt.latency.table import (
+    KINDS,
+    Calibration,
+    LatencyTable,
+    TableEntry,
+    TableMeta,
+    kind_sums,
+    signature_kind,
+    table_paths,
+)
+from netadapt.plugins.models import build_model, get_model_spec
+
+__all__ = ["build_lut", "BuildOptions", "BuildReport", "model_template", "reference_widths", "couple_widths",
+           "random_widths", "axis_points", "enumerate_signatures", "fit_calibration", "build_table", "write_bundle",
+           "import_measurements", "measure_networks", "network_samples", "signature_clock", "calibration_widths",
+           "default_table_path"]
+
+
+@dataclass(frozen=True)
+class BuildOptions:
+    """How a table is built; backend, device and threads default to the config's `resource` section."""
+
+    backend: str = "onnxruntime"
+    device: str = "cpu"
+    threads: int = 2
+    granularity: int = 8
+    grid_points: int = 8
+    align: int = 16
+    warmup: int = 10
+    repeats: int = 60
+    rounds: int = 3
+    calibration_networks: int = 24
+    calibration_rounds: int = 12
+    seed: int = 1234
+    signature_clock: str = "kernel"  # ONNX Runtime: profiler kernel time; torch always times wall clock
+
+    @classmethod
+    def from_config(cls, cfg: Any, **overrides: Any) -> "BuildOptions":
+        res = cfg.resource
+        values = {k: getattr(res, k) for k in ("backend", "device", "threads", "repeats", "warmup") if hasattr(res, k)}
+        netadapt = getattr(cfg, "netadapt", None)
+        if netadapt is not None and hasattr(netadapt, "granularity"):
+            values["granularity"] = netadapt.granularity
+        values.update({k: v for k, v in overrides.items() if v is not None})
+        return cls(**values)
+
+
+@dataclass(frozen=True)
+class BuildReport:
+    """What a build did: how many signatures it measured or reused, networks fitted, and how long it took."""
+
+    table_path: str
+    signatures: int
+    measured: int
+    reused: int
+    networks: int
+    seconds: float
+    calibration: Calibration
+
+
+# ---- the model's widths ------------------------------------------------------------------------------------
+def reference_widths(cfg: Any) -> tuple[int, ...] | None:
+    """The configured model's widths (the starting point pruning shrinks from), or None if it has none."""
+    model_cfg = dataclasses.replace(cfg.model, checkpoint=None)
+    model = build_model(dataclasses.replace(cfg, model=model_cfg))
+    return tuple(model.widths) if hasattr(model, "widths") else None
+
+
+def couple_widths(cfg: Any) -> Callable[[list[int]], list[int]]:
+    """A function making a widths list valid for the model (e.g. equal widths across FastDepth's skip-adds)."""
+    spec = get_model_spec(cfg.model.name)
+    return spec.couple(cfg.model.options) if spec.couple is not None else (lambda widths: list(widths))
+
+
+def _builder(cfg: Any) -> Callable[[tuple[int, ...]], Any]:
+    def build(widths: tuple[int, ...]):
+        model_cfg = dataclasses.replace(cfg.model, widths=tuple(widths), checkpoint=None)
+        return build_model(dataclasses.replace(cfg, model=model_cfg))
+
+    return build
+
+
+def model_template(cfg: Any) -> WidthsTemplate | None:
+    """The configured model's signatures tied to its widths (traced once), or None for a model without widths."""
+    if cfg.model.factory is not None:
+        return None
+    widths = reference_widths(cfg)
+    if widths is None:
+        return None
+    return widths_template(_builder(cfg), widths, tuple(cfg.input_size), couple_widths(cfg))
+
+
+def random_widths(cfg: Any, rng: np.random.Generator, granularity: int = 8,
+                  low: float = 0.25) -> tuple[int, ...]:
+    """A random pruned shape: a global keep ratio in [low, 1] jittered per width, on the granularity grid."""
+    reference = reference_widths(cfg)
+    level = rng.uniform(low, 1.0)
+    out = []
+    for w in reference:
+        keep = min(1.0, level * rng.uniform(0.7, 1.3))
+        out.append(int(min(w, max(granularity, granularity * round(w * keep / granularity)))))
+    return tuple(couple_widths(cfg)(out))
+
+
+# ---- which signatures ---------------------------------------------------------------------------------------
+def axis_points(max_channels: int, granularity: int, max_points: int, align: int = 16) -> list[int]:
+    """Channel counts to measure on [granularity, max]: every multiple when few, else pairs around anchors.
+
+    Coarse anchors are multiples of `align` spaced geometrically (small layers are overhead-bound and bend
+    most); each comes with its neighbour one granularity step below, so both residue classes (e.g. 48 and 56)
+    are measured across the whole range, ends included.
+    """
+    if max_channels <= granularity:
+        return [max_channels]
+    values = list(range(granularity, max_channels + 1, granularity))
+    if values[-1] != max_channels:
+        values.append(max_channels)
+    if len(values) <= 2 * max_points:
+        return values
+    top = max_channels // align * align
+    anchors = np.geomspace(align, top, max_points)
+    points = {granularity, max_channels}
+    for a in anchors:
+        a = int(round(a / align)) * align
+        points.update({a, a - granularity})
+    return sorted(p for p in points if granularity <= p <= max_channels)
+
+
+def enumerate_signatures(template: WidthsTemplate, widths: tuple[int, ...], granularity: int = 8,
+                         grid_points: int = 8, align: int = 16) -> list[LayerSignature]:
+    """Every signature to measure: per family, the grid over the channel counts its layers can reach."""
+    families: dict[tuple, dict[str, Any]] = {}
+    for sig, (si, so) in zip(template.signatures, template.slots):
+        fam = families.setdefault(sig.family(), {"sig": sig, "in": set(), "out": set()})
+        line = sig.op in ("resize", "add") or sig.depthwise
+        # a dense line (every multiple) where cost is cheap to measure; a coarse grid for in x out convs
+        points = 100000 if line else grid_points
+        cin = axis_points(widths[si], granularity, points, align) if si >= 0 else [sig.in_channels]
+        fam["in"].update(cin)
+        if line:
+            fam["out"].update(cin)
+        else:
+            fam["out"].update(axis_points(widths[so], granularity, points, align) if so >= 0
+                              else [sig.out_channels])
+    out = []
+    for fam in families.values():
+        sig = fam["sig"]
+        if sig.op in ("resize", "add") or sig.depthwise:
+            for c in sorted(fam["in"]):
+                groups = c if sig.depthwise else sig.groups
+                out.append(dataclasses.replace(sig, in_channels=c, out_channels=c, groups=groups))
+        else:
+            for cin in sorted(fam["in"]):
+                for cout in sorted(fam["out"]):
+                    out.append(dataclasses.replace(sig, in_channels=cin, out_channels=cout))
+    return out
+
+
+# ---- measuring ----------------------------------------------------------------------------------------------
+def _timing_entries(sigs: list[LayerSignature], opts: BuildOptions, chunk: int = 24,
+                    progress: Callable[[str], None] | None = None) -> list[TableEntry]:
+    entries = []
+    for start in range(0, len(sigs), chunk):
+        part = sigs[start:start + chunk]
+        if opts.backend == "onnxruntime":
+            from netadapt.latency.runtimes.onnx import signature_onnx, time_onnx_models
+
+            timings = time_onnx_models([signature_onnx(s) for s in part], opts.threads, opts.device,
+                                       opts.warmup, opts.repeats, opts.rounds, clock=signature_clock(opts))
+        else:
+            from netadapt.latency.runtimes.torch import signature_module, time_torch_models
+
+            timings = time_torch_models([signature_module(s) for s in part], [_input_shapes(s) for s in part],
+                                        opts.threads, opts.device, opts.warmup, opts.repeats, opts.rounds)
+        entries += [TableEntry(s, t.median_ms, t.p10_ms, t.p90_ms, t.repeats) for s, t in zip(part, timings)]
+        if progress is not None:
+            progress(f"signatures {min(start + chunk, len(sigs))}/{len(sigs)}")
+    return entries
+
+
+def signature_clock(opts: BuildOptions) -> str:
+    """The clock signatures are timed on: kernel time where the runtime has a profiler (ONNX Runtime), else wall."""
+    return opts.signature_clock if opts.backend == "onnxruntime" else "wall"
+
+
+def _input_shapes(sig: LayerSignature) -> list[tuple[int, ...]]:
+    shape = (sig.batch, sig.in_channels, sig.height, sig.width)
+    if sig.op == "concat":
+        return [shape, (sig.batch, sig.out_channels, sig.height, sig.width)]
+    return [shape, shape] if sig.op == "add" else [shape]
+
+
+def measure_networks(cfg: Any, widths_list: list[tuple[int, ...]], opts: BuildOptions, chunk: int = 12
+                     ) -> list[float]:
+    """Median end-to-end latency (ms) of the configured model at each widths, timed interleaved in chunks."""
+    build = _builder(cfg)
+    out: list[float] = []
+    for start in range(0, len(widths_list), chunk):
+        part = widths_list[start:start + chunk]
+        if opts.backend == "onnxruntime":
+            from netadapt.latency.runtimes.onnx import export_onnx, time_onnx_models
+
+            models = [export_onnx(build(w), tuple(cfg.input_size)) for w in part]
+            timings = time_onnx_models(models, opts.threads, opts.device, opts.warmup, opts.repeats, opts.rounds)
+        else:
+            from netadapt.latency.runtimes.torch import time_torch_models
+
+            shape = [(1, 3, *cfg.input_size)]
+            timings = time_torch_models([build(w) for w in part], [shape] * len(part), opts.threads,
+                                        opts.device, opts.warmup, opts.repeats, opts.rounds)
+        out += [t.median_ms for t in timings]
+    return out
+
+
+def network_samples(cfg: Any, widths_list: list[tuple[int, ...]], opts: BuildOptions, repeats: int, rounds: int
+                    ) -> list[list[list[float]]]:
+    """Wall-time samples [network][round][call] (ms) of the configured model at each widths, all timed round-robin
+    in one set (ONNX Runtime), so a drift of the shared machine touches every network alike."""
+    if opts.backend != "onnxruntime":
+        raise ConfigError("round-robin network sampling times ONNX Runtime sessions; use --backend onnxruntime")
+    from netadapt.latency.runtimes.onnx import export_onnx, ort_providers
+    from netadapt.latency.runtimes.ort_timer import make_session, sample_sessions
+
+    build = _builder(cfg)
+    provider = ort_providers(opts.device)
+    sessions = [make_session(export_onnx(build(w), tuple(cfg.input_size)), opts.threads, provider)
+                for w in widths_list]
+    samples, _ = sample_sessions(sessions, warmup=opts.warmup, repeats=repeats, rounds=rounds)
+    return samples
+
+
+def calibration_widths(cfg: Any, count: int, seed: int, granularity: int) -> list[tuple[int, ...]]:
+    """The reference shape plus `count` random pruned shapes (seeded apart from any validation draw)."""
+    rng = np.random.default_rng(seed)
+    return [reference_widths(cfg)] + [random_widths(cfg, rng, granularity) for _ in range(count)]
+
+
+def _loo_mape(x: np.ndarray, y: np.ndarray) -> float:
+    """Leave-one-out MAPE of a least-squares fit: how well the form predicts a network it was not fitted on."""
+    errors = []
+    for i in range(len(y)):
+        keep = np.arange(len(y)) != i
+        coef, *_ = np.linalg.lstsq(x[keep], y[keep], rcond=None)
+        errors.append(abs(float(x[i] @ coef) - y[i]) / y[i])
+    return float(np.mean(errors))
+
+
+def fit_calibration(table: LatencyTable, networks: list[tuple[list[LayerSignature], float]]) -> Calibration:
+    """Least-squares fit of whole-network latency on per-kind sums of table times (resize, add and concat, the
+    memory-bound kinds, share a scale).
+
+    Two forms: a scale per kind plus an intercept, or one scale plus an intercept. With at least 8 networks the
+    per-kind form is kept when its scales are positive and its leave-one-out error is no worse than the single
+    scale's (on noisy measurements the extra scales fit the noise); otherwise the single scale is used.
+    """
+    sums = [kind_sums((s, table.layer_ms(s)) for s in sigs) for sigs, _ in networks]
+    y = np.array([ms for _, ms in networks])
+    columns = [[s["conv"] for s in sums], [s["dwconv"] for s in sums],
+               [s["resize"] + s["add"] + s["concat"] for s in sums]]
+    ones = np.ones(len(y))
+    single = np.column_stack([np.sum(columns, axis=0), ones])
+    scale = None
+    if len(networks) >= 8:
+        x = np.column_stack(columns + [ones])
+        coef, *_ = np.linalg.lstsq(x, y, rcond=None)
+        if np.all(coef[:3] > 0) and _loo_mape(x, y) <= _loo_mape(single, y) + 1e-12:
+            scale = {"conv": coef[0], "dwconv": coef[1], "resize": coef[2], "add": coef[2], "concat": coef[2]}
+            intercept = coef[3]
+    if scale is None:
+        (k, intercept), *_ = np.linalg.lstsq(single, y, rcond=None)
+        scale = {kind: k for kind in KINDS}
+    calibration = Calibration(float(intercept), {k: float(v) for k, v in scale.items()}, len(networks))
+    predicted = np.array([calibration.apply(s) for s in sums])
+    return dataclasses.replace(calibration, fit_mape=float(np.mean(np.abs(predicted - y) / y)))
+
+
+# ---- building -----------------------------------------------------------------------------------------------
+def default_table_path(cfg: Any, opts: BuildOptions) -> Path:
+    h, w = cfg.input_size
+    return Path("latency_tables") / f"{cfg.name}-{opts.backend}-{opts.device}-{opts.threads}t-{h}x{w}.csv"
+
+
+def _backend_version(backend: str) -> str:
+    if backend == "onnxruntime":
+        import onnxruntime
+
+        return onnxruntime.__version__
+    import torch
+
+    return torch.__version__
+
+
+def _options_text(cfg: Any) -> str:
+    options = cfg.model.options
+    return ", ".join(f"{k}={v}" for k, v in dataclasses.asdict(options).items()) if options is not None else ""
+
+
+def _model_summary(cfg: Any) -> str:
+    return f"{cfg.model.name}({_options_text(cfg)}) widths={list(reference_widths(cfg))}"
+
+
+def _meta(cfg: Any, opts: BuildOptions, method: str, how: str, **extra: Any) -> TableMeta:
+    values = dict(name="", backend=opts.backend, backend_version=_backend_version(opts.backend),
+                  device=opts.device, threads=opts.threads, input_size=tuple(cfg.input_size),
+                  granularity=opts.granularity, align=opts.align, method=method, how=how,
+                  date=time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+                  machine=platform.processor() or platform.machine(), model=_model_summary(cfg),
+                  measurement={"warmup": opts.warmup, "repeats": opts.repeats, "rounds": opts.rounds,
+                               "grid_points": opts.grid_points,
+                               "signature_sessions": _SESSIONS[signature_clock(opts)]},
+                  signature_clock=signature_clock(opts))
+    values.update(extra)
+    return TableMeta(**values)
+
+
+_HOW_MEASURED = ("each signature timed alone as a one-kernel model (batch 1, interleaved rounds, median of "
+                 "{repeats} calls after {warmup} warm-up calls; {clock}); whole-network latency = calibration "
+                 "applied to the per-kind sums, fitted on {networks} whole networks measured end to end")
+_SESSIONS = {"kernel": "one at a time", "wall": "interleaved"}
+_CLOCK_WORDS = {"kernel": "ONNX Runtime profiler kernel time, layout reorders excluded, one session at a time",
+                "wall": "wall time of the run call"}
+
+
+def _reusable(path: Path, opts: BuildOptions, cfg: Any) -> dict[LayerSignature, TableEntry]:
+    """Entries of an existing table at `path` built under the same runtime, device, threads and size."""
+    csv_path, json_path = table_paths(path)
+    if not (csv_path.is_file() and json_path.is_file()):
+        return {}
+    old = LatencyTable.read(csv_path)
+    m = old.meta
+    same = (m.method == "measured" and m.backend == opts.backend and m.device == opts.device
+            and m.threads == opts.threads and tuple(m.input_size) == tuple(cfg.input_size)
+            and m.backend_version == _backend_version(opts.backend)
+            and m.signature_clock == signature_clock(opts)
+            and m.measurement.get("signature_sessions", "interleaved") == _SESSIONS[signature_clock(opts)])
+    return dict(old.entries) if same else {}
+
+
+def build_table(cfg: Any, opts: BuildOptions, out: str | Path | None = None,
+                progress: Callable[[str], None] | None = None) -> tuple[LatencyTable, BuildReport]:
+    """Measure (or reuse) every reachable signature, fit the calibration, write the table; return it."""
+    started = time.perf_counter()
+    template = model_template(cfg)
+    if template is None:
+        raise ConfigError(f"model.name: build-lut enumerates pruned shapes from model.widths, which "
+                          f"{cfg.model.name} ({_options_text(cfg)}) lacks; use resource.oracle=latency for this model")
+    path = Path(out) if out is not None else default_table_path(cfg, opts)
+    sigs = enumerate_signatures(template, reference_widths(cfg), opts.granularity, opts.grid_points, opts.align)
+    cached = _reusable(path, opts, cfg)
+    todo = [s for s in sigs if s not in cached]
+    entries = [cached[s] for s in sigs if s in cached] + _timing_entries(todo, opts, progress=progress)
+    networks = calibration_widths(cfg, opts.calibration_networks, opts.seed, opts.granularity)
+    if progress is not None:
+        progress(f"whole networks for calibration: {len(networks)}")
+    if opts.backend == "onnxruntime":  # round-robin over all of them: a load drift touches every network alike
+        samples = network_samples(cfg, networks, opts, repeats=opts.calibration_rounds * 10,
+                                  rounds=opts.calibration_rounds)
+        measured = [float(np.median([v for block in s for v in block])) for s in samples]
+    else:
+        measured = measure_networks(cfg, networks, opts)
+    how = _HOW_MEASURED.format(repeats=opts.repeats, warmup=opts.warmup, networks=len(networks),
+                               clock=_CLOCK_WORDS[signature_clock(opts)])
+    table = LatencyTable(_meta(cfg, opts, "measured", how), entries)
+    calibration = fit_calibration(table, [(template.signatures_for(w), ms) for w, ms in zip(networks, measured)])
+    seconds = time.perf_counter() - started
+    table = LatencyTable(dataclasses.replace(table.meta, calibration=calibration, build_seconds=round(seconds, 1)),
+                         entries)
+    csv_path, _ = table.write(path)
+    table = LatencyTable.read(csv_path)
+    report = BuildReport(str(csv_path), len(sigs), len(todo), len(sigs) - len(todo), len(networks), seconds,
+                         calibration)
+    return table, report
+
+
+def build_lut(cfg: Any, out: str | Path | None = None, *, backend: str | None = None, device: str | None = None,
+              threads: int | None = None, progress: Callable[[str], None] | None = None) -> LatencyTable:
+    """`netadapt build-lut` from Python: measure the configured model's layer signatures on this machine.
+
+    Backend, device and threads default to the config's `resource:` section; `out` to
+    latency_tables/NAME-BACKEND-DEVICE-Nt-HxW.csv. Returns the table (also written, with its .json, to disk).
+
+        >>> cfg = netadapt.load_config("experiments/unet-seg-quick.yaml")
+        >>> table = netadapt.latency.build_lut(cfg, "latency_tables/my-table.csv")   # doctest: +SKIP
+    """
+    opts = BuildOptions.from_config(cfg, backend=backend, device=device, threads=threads)
+    table, _ = build_table(cfg, opts, out, progress=progress)
+    return table
+
+
+# ---- bundle for devices without the training stack ----------------------------------------------------------
+_BUNDLE_README = """netadapt latency bundle for {name} (input {h}x{w}, batch 1)
+
+Needs only python3, numpy and onnxruntime on the device. Run, with the thread count the deployment uses:
+
+    python3 measure.py --threads {threads} --out measured.csv
+
+then copy measured.csv back and run, where netadapt is installed:
+
+    netadapt build-lut CONFIG --import measured.csv --out latency_tables/NAME.csv
+
+blocks/ holds one ONNX model per layer signature; networks/ holds whole pruned networks used to fit the
+calibration. manifest.json lists them all.
+"""
+
+
+def write_bundle(cfg: Any, opts: BuildOptions, folder: str | Path) -> Path:
+    """Write the signature models, whole calibration networks, manifest and measuring script to `folder`."""
+    from netadapt.latency.runtimes import ort_timer
+    from netadapt.latency.runtimes.onnx import export_onnx, signature_onnx
+
+    if opts.backend != "onnxruntime":
+        raise ConfigError("--bundle: a bundle is measured with ONNX Runtime; use --backend onnxruntime")
+    template = model_template(cfg)
+    if template is None:
+        raise ConfigError(f"model.name: a bundle enumerates pruned shapes from model.widths, which "
+                          f"{cfg.model.name} lacks")
+    folder = Path(folder)
+    (folder / "blocks").mkdir(parents=True, exist_ok=True)
+    (folder / "networks").mkdir(parents=True, exist_ok=True)
+    entries = []
+    for i, sig in enumerate(enumerate_signatures(template, reference_widths(cfg), opts.granularity,
+                                                 opts.grid_points, opts.align)):
+        name = f"blocks/{i:05d}.onnx"
+        _write_bytes(folder / name, signature_onnx(sig))
+        entries.append({"kind": "signature", "file": name, "signature": sig.to_row()})
+    build = _builder(cfg)
+    for i, widths in enumerate(calibration_widths(cfg, opts.calibration_networks, opts.seed, opts.granularity)):
+        name = f"networks/{i:03d}.onnx"
+        _write_bytes(folder / name, export_onnx(build(widths), tuple(cfg.input_size)))
+        entries.append({"kind": "network", "file": name, "widths": list(widths)})
+    manifest = {"name": cfg.name, "input_size": list(cfg.input_size), "threads": opts.threads,
+                "granularity": opts.granularity, "model": _model_summary(cfg), "entries": entries}
+    write_json_atomic(folder / "manifest.json", manifest)
+    shutil.copyfile(ort_timer.__file__, folder / "measure.py")
+    h, w = cfg.input_size
+    (folder / "README.txt").write_text(_BUNDLE_README.format(name=cfg.name, h=h, w=w, threads=opts.threads))
+    return folder
+
+
+def _write_bytes(path: Path, data: bytes) -> None:
+    from netadapt.io import atomic_path
+
+    with atomic_path(path) as tmp:
+        tmp.write_bytes(data)
+
+
+def _read_measured_csv(path: Path) -> tuple[dict, list[dict]]:
+    if not path.is_file():
+        raise ConfigError(f"--import: {path} not found (the CSV a bundle's measure.py writes)")
+    with open(path, newline="", encoding="utf-8") as fh:
+        first = fh.readline()
+        if not first.startswith("# "):
+            raise ConfigError(f"--import {path}: the first line must be the '# {{...}}' header measure.py writes")
+        header = json.loads(first[2:])
+        rows = list(csv.DictReader(fh))
+    if not rows or "kind" not in rows[0]:
+        raise ConfigError(f"--import {path}: no measured rows (expected columns kind, file, widths, signature "
+                          f"fields and timings)")
+    return header, rows
+
+
+def import_measurements(cfg: Any, csv_path: str | Path, out: str | Path | None = None,
+                        opts: BuildOptions | None = None) -> tuple[LatencyTable, BuildReport]:
+    """Turn a bundle's measured CSV into a calibrated table; its header's runtime and threads are recorded."""
+    started = time.perf_counter()
+    csv_path = Path(csv_path)
+    header, rows = _read_measured_csv(csv_path)
+    opts = dataclasses.replace(opts or BuildOptions(), backend=header["backend"], device=header["device"],
+                               threads=int(header["threads"]))
+    template = model_template(cfg)
+    if template is None:
+        raise ConfigError(f"model.name: {cfg.model.name} has no widths template to import a table for")
+    entries, networks = [], []
+    for row in rows:
+        timing = (float(row["median_ms"]), float(row["p10_ms"]), float(row["p90_ms"]), int(row["repeats"]))
+        if row["kind"] == "signature":
+            entries.append(TableEntry(LayerSignature.from_row({f: row[f] for f in SIGNATURE_FIELDS}), *timing))
+        else:
+            widths = tuple(int(v) for v in row["widths"].split())
+            networks.append((template.signatures_for(widths), timing[0]))
+    clock = header.get("signature_clock", "wall")  # bundles measured before the kernel clock timed wall time
+    how = ("imported from a measuring bundle run on the device: " + _HOW_MEASURED.format(
+        repeats=header.get("repeats", "?"), warmup=header.get("warmup", "?"), networks=len(networks),
+        clock=_CLOCK_WORDS.get(clock, clock)))
+    meta = _meta(cfg, opts, "measured", how, backend_version=header["backend_version"],
+                 machine=header.get("machine", ""), date=header.get("date", ""), signature_clock=clock)
+    table = LatencyTable(meta, entries)
+    calibration = fit_calibration(table, networks) if networks else Calibration()
+    table = table.with_calibration(calibration)
+    path = Path(out) if out is not None else default_table_path(cfg, opts)
+    written, _ = table.write(path)
+    table = LatencyTable.read(written)
+    report = BuildReport(str(written), len(entries), len(entries), 0, len(networks),
+                         time.perf_counter() - started, calibration)
+    return table, report
+
+
+def signature_count_by_kind(sigs: list[LayerSignature]) -> dict[str, int]:
+    counts = {k: 0 for k in KINDS}
+    for s in sigs:
+        counts[signature_kind(s)] += 1
+    return counts

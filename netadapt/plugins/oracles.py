@@ -1,0 +1,58 @@
+"""The oracle registry: `@register_oracle(name)`, `create_oracle(cfg)`, `list_oracles()`.
+
+An oracle measures one resource of a network (MACs, weights, latency) as a float in its `unit`; the engine
+never needs to know which one it holds. Third-party oracles come in through the `netadapt.oracles`
+entry-point group.
+"""
+
+from __future__ import annotations
+
+from typing import Any, Callable, Protocol, runtime_checkable
+
+from torch import nn
+
+from netadapt.plugins.registry import Registry
+
+__all__ = ["Oracle", "register_oracle", "create_oracle", "list_oracles"]
+
+ENTRY_POINT_GROUP = "netadapt.oracles"
+
+
+@runtime_checkable
+class Oracle(Protocol):
+    """Measures one resource of a model. `breakdown` gives per-layer values where the oracle has them."""
+
+    name: str
+    unit: str
+
+    def resource(self, model: nn.Module) -> float: ...
+
+    def breakdown(self, model: nn.Module) -> dict[str, float] | None: ...
+
+
+ORACLES: Registry[Callable[[Any], Oracle]] = Registry("oracle", "resource.oracle", ENTRY_POINT_GROUP)
+
+
+def register_oracle(name: str):
+    """Decorator registering a factory `factory(run_config) -> Oracle` under `name`."""
+
+    def decorator(factory: Callable[[Any], Oracle]) -> Callable[[Any], Oracle]:
+        ORACLES.add(name, factory)
+        return factory
+
+    return decorator
+
+
+def list_oracles() -> list[str]:
+    return ORACLES.names()
+
+
+def create_oracle(cfg: Any, name: str | None = None) -> Oracle:
+    """The oracle a run config names in `resource.oracle` (or `name`, to override it).
+
+        >>> oracle = netadapt.create_oracle(cfg)              # e.g. the lut oracle and its table
+        >>> oracle.resource(model), oracle.unit
+        (3.91..., 'ms')
+        >>> netadapt.create_oracle(cfg, "macs").resource(model)   # MACs at the config's input size
+    """
+    return ORACLES.get(name or cfg.resource.oracle)(cfg)

@@ -1,0 +1,479 @@
+"""The NetAdapt loop (Yang et al., 2018), generic over models, tasks, oracles and executors.
+
+Per iteration: ask the schedule for a target; for each channel group find the largest grid width that meets it;
+prune a copy per group (L2 norm); short-term fine-tune and score each on the held-out `val` split; keep the best.
+Stop at the budget or at max_iterations; then long-term fine-tune and evaluate on the test split. The engine knows
+nothing of FastDepth: it sees a model, a Task, an Oracle, channel groups and an Executor.
+"""
+
+from __future__ import annotations
+
+import copy
+import hashlib
+import math
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Callable
+
+import pandas as pd
+import torch
+from torch import nn
+from tqdm.auto import tqdm
+
+from netadapt.complexity import count_complexity
+from netadapt.errors import ConfigError, RunError
+from netadapt.io import write_json_atomic
+from netadapt.latency.runtimes.onnx import export_onnx_file
+from netadapt.oracles.latency import LatencyOracle
+from netadapt.plugins.executors import create_executor
+from netadapt.pruning.finetune import finetune, resolve_device
+from netadapt.pruning.groups import ChannelGroup, channel_groups, keep_indices, prune_group, pruned_copy
+from netadapt.pruning.proposal import (
+    IterationContext,
+    Proposal,
+    ProposalJob,
+    ProposalOutcome,
+    check_config_task,
+    evaluate_proposal,
+)
+from netadapt.pruning.schedule import ReductionSchedule
+from netadapt.pruning.search import search_width
+from netadapt.pruning.uniform import uniformly_pruned
+from netadapt.runs.budget import parse_budget
+from netadapt.runs.checkpoint import read_checkpoint, save_checkpoint
+from netadapt.runs.config import RunConfig, dump_config
+from netadapt.runs.memory import release_freed_memory
+from netadapt.runs.rundir import RunDir, read_rows, write_rows
+
+__all__ = ["Proposal", "ProposalOutcome", "NetAdaptResult", "NetAdapt", "score_proposal", "selection_key",
+           "state_hash", "restore_pruned", "reestimate_batchnorm"]
+
+
+@dataclass(frozen=True)
+class NetAdaptResult:
+    model: nn.Module
+    widths: dict[str, int]
+    history: pd.DataFrame
+    summary: dict
+
+
+def state_hash(model: nn.Module) -> str:
+    """A short fingerprint of the weights, to recognise a proposal's parent network on resume."""
+    digest = hashlib.sha256()
+    for name, tensor in model.state_dict().items():
+        digest.update(name.encode())
+        digest.update(tensor.detach().cpu().contiguous().numpy().tobytes())
+    return digest.hexdigest()[:16]
+
+
+def score_proposal(metrics: dict, metric: str, higher_is_better: bool, rule: str, reference_metric: float,
+                   reference_resource: float, resource: float) -> float:
+    """Higher is better. `accuracy`: the metric itself (negated if lower is better). `accuracy_per_resource`:
+    the metric's change per unit of resource saved (the authors' code), so a small loss for a big saving wins."""
+    value = metrics[metric] if higher_is_better else -metrics[metric]
+    if rule == "accuracy":
+        return value
+    reference = reference_metric if higher_is_better else -reference_metric
+    saved = reference_resource - resource
+    return (value - reference) / saved if saved > 0 else -math.inf
+
+
+def selection_key(score: float, group_index: int) -> tuple[float, int]:
+    """What the best proposal maximises: its score (NaN counts as the worst), ties to the earlier group, so the
+    choice does not depend on the order in which an executor finishes the proposals."""
+    return (-math.inf if math.isnan(score) else score, -group_index)
+
+
+def reestimate_batchnorm(model: nn.Module, batches: list[torch.Tensor]) -> None:
+    """Recompute BatchNorm running statistics on `batches` (cumulative average), weights untouched."""
+    norms = [m for m in model.modules() if isinstance(m, nn.modules.batchnorm._BatchNorm)]
+    saved = [m.momentum for m in norms]
+    for m in norms:
+        m.reset_running_stats()
+        m.momentum = None
+    model.train()
+    with torch.no_grad():
+        for x in batches:
+            model(x)
+    for m, momentum in zip(norms, saved):
+        m.momentum = momentum
+    model.eval()
+
+
+def restore_pruned(reference: nn.Module, prune_history: list, example: torch.Tensor) -> nn.Module:
+    """The architecture after `prune_history` [[group, width, kept indices], ...] applied to a copy of `reference`.
+
+    The kept indices matter for the shape only where a group spans several producers (a concatenation): they say
+    how many channels each producer keeps.
+    """
+    model = copy.deepcopy(reference)
+    for entry in prune_history:
+        group_name, width = entry[0], int(entry[1])
+        kept = list(entry[2]) if len(entry) > 2 else list(range(width))
+        groups = {g.name: g for g in channel_groups(model, example)}
+        if group_name not in groups:
+            raise RunError(f"cannot restore the pruned network: group {group_name!r} no longer exists")
+        prune_group(model, groups[group_name], kept)
+    return model
+
+
+def _is_depthwise(model: nn.Module, name: str) -> bool:
+    module = model.get_submodule(name)
+    return getattr(module, "groups", 1) > 1 and module.groups == module.in_channels
+
+
+class NetAdapt:
+    """`NetAdapt(model, task, oracle, config).run(out_dir)` prunes `model` to `config.resource.budget`.
+
+    `model` is the trained network (pretrained first if the config has no `model.checkpoint` and
+    `pretrain.steps > 0`), `task` a `netadapt.Task`, `oracle` what `create_oracle` returns. `run` writes the run
+    directory and returns a `NetAdaptResult`: the pruned, long-term fine-tuned `model`, `widths` per group,
+    `history` (history.csv as a pandas DataFrame) and `summary`.
+
+        >>> cfg = netadapt.load_config("experiments/fastdepth-quick.yaml")
+        >>> engine = netadapt.NetAdapt(netadapt.create_model(cfg), netadapt.create_task(cfg),
+        ...                            netadapt.create_oracle(cfg), cfg)
+        >>> result = engine.run("runs/fastdepth-quick")           # or run(..., resume=True) after a stop
+        >>> result.history[["iteration", "group", "width", "resource"]]
+    """
+
+    def __init__(self, model: nn.Module, task: Any, oracle: Any, config: RunConfig, *,
+                 executor: Any = None, progress: bool = True,
+                 example_inputs: torch.Tensor | None = None):
+        self.model = model
+        self.task = task
+        self.oracle = oracle
+        self.cfg = config
+        self.na = config.netadapt
+        self._owns_executor = executor is None  # then the engine closes it when the iterations end
+        self.executor = executor or create_executor(config)
+        self.progress = progress
+        self.device = resolve_device(config.device)
+        self.example = example_inputs if example_inputs is not None else torch.randn(1, 3, *config.input_size)
+        self.higher_is_better = getattr(task, "higher_is_better", {}).get(task.metric, True)
+        self._log: Callable[[str], None] = (lambda msg: tqdm.write(msg)) if progress else (lambda msg: None)
+
+    # ----- resources and budget -------------------------------------------------------------------------------
+    def _resource(self, model: nn.Module) -> float:
+        return float(self.oracle.resource(model))
+
+    def _smallest(self, model: nn.Module) -> nn.Module:
+        smallest = copy.deepcopy(model)
+        for group in channel_groups(smallest, self.example):
+            width = max(self.na.min_channels, self.na.granularity)
+            if group.width > width:
+                current = {g.name: g for g in channel_groups(smallest, self.example)}[group.name]
+                prune_group(smallest, current, width)
+        return smallest
+
+    def _check_budget(self, model: nn.Module, initial: float) -> float:
+        budget = parse_budget(self.cfg.resource.budget).resolve(initial, self.oracle.unit)
+        if budget >= initial:
+            return budget
+        floor = self._resource(self._smallest(model))
+        if budget < floor:
+            raise ConfigError(
+                f"resource.budget: not reachable: the smallest network (every group at "
+                f"{max(self.na.min_channels, self.na.granularity)} channels) costs {floor:.4g} {self.oracle.unit}, "
+                f"above the budget {budget:.4g}; raise the budget or lower netadapt.min_channels"
+            )
+        cap = self.na.initial_reduction / (1 - self.na.decay) if self.na.decay < 1 else math.inf
+        if initial * (1 - cap) > budget:
+            raise ConfigError(
+                f"resource.budget: not reachable with this schedule: initial_reduction={self.na.initial_reduction} "
+                f"and decay={self.na.decay} remove at most {cap:.1%} of the initial resource however many "
+                f"iterations run, and the budget needs {1 - budget / initial:.1%}; raise netadapt.initial_reduction "
+                f"or netadapt.decay"
+            )
+        schedule = ReductionSchedule(initial, self.na.initial_reduction, self.na.decay)
+        most = schedule.total_reduction(self.na.max_iterations)
+        if initial - most > budget:
+            self._log(f"note: {self.na.max_iterations} iterations remove at most {most / initial:.1%}; the run may "
+                      f"stop at netadapt.max_iterations before the budget")
+        return budget
+
+    # ----- proposals --------------------------------------------------------------------------------------------
+    def _seed(self, iteration: int, group_index: int) -> int:
+        return (self.cfg.seed * 1_000_003 + iteration * 1_009 + group_index) % (2**31)
+
+    def _propose(self, model: nn.Module, groups: list[ChannelGroup], iteration: int, target: float) -> list[Proposal]:
+        proposals = []
+        for index, group in enumerate(groups):
+            choice = search_width(model, group, target, self._resource, self.na.granularity, self.na.min_channels)
+            if choice is not None:
+                proposals.append(Proposal(iteration, group.name, index, choice.width, choice.resource))
+        return proposals
+
+    def _jobs(self, parent: nn.Module, groups: list[ChannelGroup], proposals: list[Proposal]):
+        """The proposals as executor jobs, and what they share; a remote executor gets a CPU copy of the parent
+        and no task object (its workers build the task from the config)."""
+        jobs = [ProposalJob(p, groups[p.group_index], self._seed(p.iteration, p.group_index)) for p in proposals]
+        if not getattr(self.executor, "remote", False):
+            return jobs, IterationContext(parent=parent, config=self.cfg, task=self.task)
+        if any(t.device.type != "cpu" for t in parent.state_dict().values()):
+            parent = copy.deepcopy(parent).cpu()
+        return jobs, IterationContext(parent=parent, config=self.cfg, task=None)
+
+    def _close_executor(self) -> None:
+        close = getattr(self.executor, "close", None)
+        if self._owns_executor and close is not None:
+            close()
+
+    def _screen(self, parent: nn.Module, groups: list[ChannelGroup], proposals: list[Proposal]) -> dict:
+        """Score each proposal without fine-tuning, after BatchNorm re-estimation: proposal -> metric score."""
+        from torch.utils.data import DataLoader
+
+        loader = DataLoader(self.task.dataset("train"), batch_size=self.na.short_term.batch_size, shuffle=True,
+                            generator=torch.Generator().manual_seed(self.cfg.seed))
+        batches = []
+        for rgb, _ in loader:
+            batches.append(rgb.to(self.device))
+            if len(batches) >= self.na.bn_batches:
+                break
+        scores = {}
+        for p in proposals:
+            model = pruned_copy(parent, groups[p.group_index], p.width).to(self.device)
+            reestimate_batchnorm(model, batches)
+            metrics = self.task.evaluate(model, "val", device=self.device)
+            scores[p] = metrics[self.task.metric] if self.higher_is_better else -metrics[self.task.metric]
+        return scores
+
+    # ----- the run ----------------------------------------------------------------------------------------------
+    def run(self, out_dir: str | Path, resume: bool = False, force: bool = False) -> NetAdaptResult:
+        if getattr(self.executor, "remote", False):
+            check_config_task(self.task, self.cfg)
+        rd = RunDir(Path(out_dir))
+        rd.prepare(resume=resume, force=force, config_text=dump_config(self.cfg))
+        rd.write_env(self.cfg.resource.threads)
+        initial = self._resource(self.model)  # the resource does not depend on the weights
+        budget = self._check_budget(self.model, initial)
+        reference = self._reference(rd)
+        schedule = ReductionSchedule(initial, self.na.initial_reduction, self.na.decay)
+        reference_test = self._reference_test_metrics(rd, reference)
+
+        history = rd.history()
+        prune_history = self._prune_history(rd, len(history))
+        current = self._load_iteration(rd, reference, prune_history)
+        bar = tqdm(total=self.na.max_iterations, initial=len(history), desc="netadapt", disable=not self.progress,
+                   dynamic_ncols=True)
+        try:
+            for iteration in range(len(history), self.na.max_iterations):
+                # The kept proposal's resource was measured when it was proposed; measure only the reference.
+                resource = float(history[-1]["resource"]) if history else initial
+                if resource <= budget:
+                    break
+                # The current network's val score is already known: the reference's, or the kept proposal's.
+                metric = history[-1][f"val_{self.task.metric}"] if history else reference_test["val"][self.task.metric]
+                row = self._iteration(rd, current, iteration, schedule.target(iteration, resource), resource,
+                                      float(metric))
+                if row is None:
+                    self._log(f"iteration {iteration}: no group can meet the target; stopping")
+                    break
+                current, row, kept = row
+                release_freed_memory()  # the iteration's proposals are gone: hand their heap pages back
+                history.append(row)
+                prune_history.append([row["group"], int(row["width"]), kept])
+                save_checkpoint(rd.iteration_checkpoint(iteration), current, self.cfg.model,
+                                extra={"prune_history": prune_history, "iteration": iteration})
+                rd.write_history(history)
+                best_path = rd.best_proposal_checkpoint(iteration)
+                if best_path.exists():
+                    best_path.unlink()
+                bar.set_postfix(resource=f"{row['resource']:.4g}", budget=f"{budget:.4g}", group=row["group"])
+                bar.update(1)
+        finally:
+            bar.close()
+            self._close_executor()  # before the final fine-tune and latency timing, which run here
+        summary = self._finish(rd, reference, current, prune_history, initial, budget, reference_test)
+        return NetAdaptResult(model=current, widths=self._widths(current), history=pd.DataFrame(rd.history()),
+                              summary=summary)
+
+    def _reference(self, rd: RunDir) -> nn.Module:
+        """The trained network to prune: the given model, or pretrained now if no checkpoint was configured."""
+        model = self.model
+        path = rd.reference_checkpoint
+        if path.is_file():
+            model.load_state_dict(read_checkpoint(path)["state_dict"])
+            return model.to(self.device)
+        if not self.cfg.model.checkpoint and self.cfg.pretrain.steps > 0:
+            self._log(f"no model.checkpoint: training the reference network ({self.cfg.pretrain.steps} steps)")
+            finetune(model, self.task, self.cfg.pretrain, device=self.device, seed=self.cfg.seed,
+                     workers=self.cfg.data.workers, progress=self.progress, desc="pretrain")
+        save_checkpoint(path, model, self.cfg.model, extra={"prune_history": []})
+        return model.to(self.device)
+
+    def _reference_test_metrics(self, rd: RunDir, reference: nn.Module) -> dict:
+        saved = rd.read_json("reference.json")
+        if saved is None:
+            saved = {"test": self.task.evaluate(reference, "test", device=self.device),
+                     "val": self.task.evaluate(reference, "val", device=self.device)}
+            write_json_atomic(rd.file("reference.json"), saved)
+        return saved
+
+    def _prune_history(self, rd: RunDir, iterations: int) -> list:
+        """What the finished iterations pruned, as stored in the last iteration's checkpoint."""
+        if not iterations:
+            return []
+        history = read_checkpoint(rd.iteration_checkpoint(iterations - 1))["extra"].get("prune_history")
+        if history is None or len(history) != iterations:
+            raise RunError(f"{rd.iteration_checkpoint(iterations - 1)}: does not match history.csv "
+                           f"({iterations} iterations); restore both or start a new run")
+        return [list(entry) for entry in history]
+
+    def _load_iteration(self, rd: RunDir, reference: nn.Module, prune_history: list) -> nn.Module:
+        if not prune_history:
+            return copy.deepcopy(reference)
+        path = rd.iteration_checkpoint(len(prune_history) - 1)
+        payload = read_checkpoint(path)
+        model = restore_pruned(reference, prune_history, self.example)
+        model.load_state_dict(payload["state_dict"])
+        return model.to(self.device)
+
+    def _iteration(self, rd: RunDir, current: nn.Module, iteration: int, target: float, resource: float,
+                   current_metric: float):
+        start = time.perf_counter()
+        groups = channel_groups(current, self.example.to(self.device))
+        proposals = self._propose(current, groups, iteration, target)
+        if not proposals:
+            return None
+        parent = state_hash(current)
+        rows = rd.proposals()
+        done = {(r["group"], int(r["width"])): r for r in rows
+                if r["iteration"] == iteration and r["parent"] == parent}
+        to_run = [p for p in proposals if (p.group, p.width) not in done]
+        if self.na.top_k is not None and len(proposals) > self.na.top_k and to_run:
+            scores = self._screen(current, groups, proposals)
+            keep = set(sorted(proposals, key=lambda p: scores[p], reverse=True)[: self.na.top_k])
+            rows += [self._row(p, parent, "screened_out", scores[p], 0.0, {}) for p in to_run if p not in keep]
+            rd.write_proposals(rows)
+            to_run = [p for p in to_run if p in keep]
+
+        best_path = rd.best_proposal_checkpoint(iteration)
+        best = self._best_so_far(best_path, parent, proposals)
+        bar = tqdm(total=len(proposals), initial=len(proposals) - len(to_run), desc=f"iteration {iteration}",
+                   leave=False, disable=not self.progress, dynamic_ncols=True)
+        jobs, context = self._jobs(current, groups, to_run)
+        results = self.executor.map(evaluate_proposal, jobs, context)
+        try:
+            for job, outcome in results:
+                proposal = job.proposal
+                if isinstance(outcome, BaseException):
+                    rows.append(self._row(proposal, parent, "failed", None, 0.0, {},
+                                          error=f"{type(outcome).__name__}: {outcome}"[:300]))
+                    self._log(f"iteration {iteration}: proposal {proposal.group}@{proposal.width} failed: {outcome}")
+                else:
+                    score = score_proposal(outcome.metrics, self.task.metric, self.higher_is_better,
+                                           self.na.selection, current_metric, resource, proposal.resource)
+                    if best is None or selection_key(score, proposal.group_index) > selection_key(best[0], best[3]):
+                        best = (score, proposal.group, proposal.width, proposal.group_index)
+                        save_checkpoint(best_path, outcome.model, self.cfg.model,
+                                        extra={"parent": parent, "group": proposal.group, "width": proposal.width,
+                                               "score": score, "metrics": outcome.metrics})
+                    rows.append(self._row(proposal, parent, "done", score, outcome.seconds, outcome.metrics))
+                rd.write_proposals(rows)
+                bar.update(1)
+        finally:
+            bar.close()
+            close = getattr(results, "close", None)
+            if close is not None:
+                close()  # an interrupted iteration stops the proposals still running
+        if best is None:
+            raise RunError(f"iteration {iteration}: every proposal failed; see proposals.csv for the errors")
+        _, group_name, width, _ = best
+        chosen = next(p for p in proposals if p.group == group_name and p.width == width)
+        payload = read_checkpoint(best_path)
+        kept = keep_indices(current, groups[chosen.group_index], chosen.width)
+        model = pruned_copy(current, groups[chosen.group_index], kept)
+        model.load_state_dict(payload["state_dict"])
+        row = {"iteration": iteration, "group": chosen.group, "width": chosen.width,
+               "widths": " ".join(str(w) for w in self._widths(model).values()),
+               "resource": chosen.resource, "target": target, "score": payload["extra"]["score"],
+               "seconds": round(time.perf_counter() - start, 2)}
+        row.update({f"val_{k}": v for k, v in payload["extra"]["metrics"].items()})
+        return model, row, kept
+
+    def _best_so_far(self, path: Path, parent: str, proposals: list[Proposal]):
+        """(score, group, width, group index) of the best proposal an interrupted iteration had kept."""
+        if not path.is_file():
+            return None
+        extra = read_checkpoint(path).get("extra", {})
+        if extra.get("parent") != parent:
+            return None
+        index = next((p.group_index for p in proposals if p.group == extra["group"]), len(proposals))
+        return (float(extra["score"]), extra["group"], int(extra["width"]), index)
+
+    @staticmethod
+    def _row(p: Proposal, parent: str, status: str, score, seconds: float, metrics: dict, error: str = "") -> dict:
+        row = {"iteration": p.iteration, "parent": parent, "group": p.group, "width": p.width,
+               "resource": p.resource, "status": status, "score": score, "seconds": round(seconds, 2),
+               "error": error}
+        row.update({f"val_{k}": v for k, v in metrics.items()})
+        return row
+
+    def _measured_latency(self, reference: nn.Module, final: nn.Module) -> tuple[float, float]:
+        """Reference and final network timed end to end, interleaved, under the configured runtime and threads."""
+        r = self.cfg.resource
+        timer = LatencyOracle(tuple(self.cfg.input_size), backend=r.backend, device=r.device, threads=r.threads,
+                              warmup=r.warmup, repeats=r.repeats)
+        before, after = timer.measure_many([copy.deepcopy(reference).cpu().eval(), copy.deepcopy(final).cpu().eval()])
+        return before.median_ms, after.median_ms
+
+    def _uniform_baseline(self, rd: RunDir, reference: nn.Module) -> list[dict]:
+        """Uniformly scaled networks, each given one short-term fine-tune, scored on val (for the trajectory)."""
+        path = rd.file("baseline.csv")
+        rows = read_rows(path)
+        done = {float(r["scale"]) for r in rows}
+        for index, scale in enumerate(self.na.uniform_baseline):
+            if scale in done:
+                continue
+            model = uniformly_pruned(reference, self.example.to(self.device), scale, self.na.granularity,
+                                     self.na.min_channels)
+            finetune(model, self.task, self.na.short_term, device=self.device, seed=self._seed(10_000, index),
+                     workers=self.cfg.data.workers, progress=False)
+            metrics = self.task.evaluate(model, "val", device=self.device)
+            rows.append({"scale": scale, "resource": self._resource(model),
+                         **{f"val_{k}": v for k, v in metrics.items()}})
+            write_rows(path, ("scale", "resource"), rows)
+        return rows
+
+    def _widths(self, model: nn.Module) -> dict[str, int]:
+        return {g.name: g.width for g in channel_groups(model, self.example.to(self.device))}
+
+    def _finish(self, rd: RunDir, reference: nn.Module, current: nn.Module, prune_history: list, initial: float,
+                budget: float, reference_test: dict) -> dict:
+        final_path = rd.file("final.pt")
+        if final_path.is_file() and read_checkpoint(final_path)["extra"].get("prune_history") == prune_history:
+            current.load_state_dict(read_checkpoint(final_path)["state_dict"])
+        else:
+            if self.na.long_term.steps > 0:
+                self._log(f"long-term fine-tune ({self.na.long_term.steps} steps)")
+                finetune(current, self.task, self.na.long_term, device=self.device, seed=self.cfg.seed + 1,
+                         workers=self.cfg.data.workers, progress=self.progress, desc="long-term")
+            save_checkpoint(final_path, current, self.cfg.model,
+                            extra={"prune_history": prune_history, "input_size": list(self.cfg.input_size)})
+        final_test = self.task.evaluate(current, "test", device=self.device)
+        export_onnx_file(current.cpu(), tuple(self.cfg.input_size), rd.file("final.onnx"))
+        current.to(self.device)
+        widths = self._widths(current)
+        before = count_complexity(reference, tuple(self.cfg.input_size)).layers
+        after = {layer.name: layer for layer in count_complexity(current, tuple(self.cfg.input_size)).layers}
+        layers = [{"name": b.name, "type": b.type, "depthwise": _is_depthwise(reference, b.name),
+                   "in_before": b.in_channels, "in_after": after[b.name].in_channels,
+                   "out_before": b.out_channels, "out_after": after[b.name].out_channels} for b in before]
+        manifest = {"groups": widths, "prune_history": prune_history, "layers": layers}
+        if getattr(current, "widths", None) is not None:
+            manifest["model_widths"] = list(current.widths)
+        rd.write_widths(manifest)
+        baseline = self._uniform_baseline(rd, reference)
+        latency = self._measured_latency(reference, current)
+        summary = {
+            "oracle": self.oracle.name, "unit": self.oracle.unit,
+            "resource_before": initial, "resource_after": self._resource(current), "budget": budget,
+            "iterations": len(prune_history), "metric": self.task.metric,
+            "test_before": reference_test["test"], "test_after": final_test,
+            "val_before": reference_test["val"], "uniform_baseline": baseline,
+            "latency_before_ms": latency[0], "latency_after_ms": latency[1],
+        }
+        write_json_atomic(rd.file("summary.json"), summary)
+        return summary

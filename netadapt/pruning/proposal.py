@@ -1,0 +1,106 @@
+"""A proposal and the job that fine-tunes and scores it: the unit of work an executor runs.
+
+`evaluate_proposal(job, context)` is a module-level function of picklable arguments, so the sequential executor
+and a Ray worker run the very same code. The context is what all proposals of an iteration share (the parent
+network, the run config) and is sent once per iteration; a job is small (one group, one width, one seed). A job
+that runs in another process gets no task object: it builds the task from the config (`task.name` or
+`task.factory`), which builds its data from `data:`, once per process.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+from torch import nn
+
+from netadapt.errors import ConfigError
+from netadapt.plugins.tasks import create_task
+from netadapt.pruning.finetune import finetune, resolve_device
+from netadapt.pruning.groups import ChannelGroup, pruned_copy
+from netadapt.runs.config import RunConfig, dump_config
+
+__all__ = ["Proposal", "ProposalJob", "IterationContext", "ProposalOutcome", "evaluate_proposal", "config_task",
+           "check_config_task"]
+
+
+@dataclass(frozen=True)
+class Proposal:
+    """One candidate of an iteration: `group` pruned to `width`, costing `resource`."""
+
+    iteration: int
+    group: str
+    group_index: int
+    width: int
+    resource: float
+
+
+@dataclass(frozen=True)
+class ProposalJob:
+    """One proposal to fine-tune and score: the group to prune (names and channel maps, no modules) and the seed."""
+
+    proposal: Proposal
+    group: ChannelGroup = field(repr=False)
+    seed: int
+
+
+@dataclass(frozen=True)
+class IterationContext:
+    """What every proposal of an iteration needs. `task` is None for jobs run elsewhere: they build it from
+    `config`."""
+
+    parent: nn.Module = field(repr=False)
+    config: RunConfig = field(repr=False)
+    task: Any = field(default=None, repr=False)
+
+
+@dataclass(frozen=True)
+class ProposalOutcome:
+    """The val metrics of a fine-tuned proposal, and the network itself (on the CPU, to travel back)."""
+
+    metrics: dict[str, float]
+    model: nn.Module = field(repr=False)
+    seconds: float
+
+
+def evaluate_proposal(job: ProposalJob, context: IterationContext) -> ProposalOutcome:
+    """Prune a copy of the parent (L2 norm), short-term fine-tune it with the job's seed, score it on `val`."""
+    start = time.perf_counter()
+    cfg = context.config
+    task = context.task if context.task is not None else config_task(cfg)
+    device = resolve_device(cfg.device)
+    model = pruned_copy(context.parent, job.group, job.proposal.width)
+    finetune(model, task, cfg.netadapt.short_term, device=device, seed=job.seed, workers=cfg.data.workers,
+             progress=False)
+    metrics = task.evaluate(model, "val", device=device)
+    return ProposalOutcome(metrics=metrics, model=model.cpu(), seconds=time.perf_counter() - start)
+
+
+_config_tasks: dict[str, Any] = {}
+
+
+def config_task(cfg: RunConfig) -> Any:
+    """The task `cfg` builds, built once per process and config (a worker renders or reads its data once)."""
+    key = dump_config(cfg)
+    if key not in _config_tasks:
+        _config_tasks.clear()  # one run at a time per process: drop the previous run's data
+        _config_tasks[key] = create_task(cfg)
+    return _config_tasks[key]
+
+
+def check_config_task(task: Any, cfg: RunConfig) -> None:
+    """Refuse a task that jobs run elsewhere could not rebuild: the one the config builds must be of its type."""
+    source = f"task.factory={cfg.task.factory}" if cfg.task.factory else f"task.name={cfg.task.name}"
+    try:
+        built = create_task(cfg)
+    except Exception as err:
+        raise ConfigError(f"executor.name={cfg.executor.name}: workers build the task from the config, and "
+                          f"{source} fails here: {err}") from None
+    if type(built) is not type(task):
+        raise ConfigError(
+            f"executor.name={cfg.executor.name}: workers build the task from the config, and {source} builds "
+            f"{type(built).__name__}, not the {type(task).__name__} given to NetAdapt; set task.factory to "
+            f"'module:function' building yours from the run config (importable on every worker), or use "
+            f"executor.name=sequential"
+        )

@@ -1,0 +1,35 @@
+"""Uniform width scaling: every channel group cut by the same factor, the baseline NetAdapt must beat."""
+
+from __future__ import annotations
+
+import copy
+
+import torch
+from torch import nn
+
+from netadapt.pruning.groups import channel_groups, prune_group
+
+__all__ = ["uniform_widths", "uniformly_pruned"]
+
+
+def uniform_widths(widths: dict[str, int], scale: float, granularity: int, min_channels: int) -> dict[str, int]:
+    """Each width times `scale`, rounded to the grid, at least max(min_channels, granularity), at most as is."""
+    floor = max(min_channels, granularity)
+    out = {}
+    for name, width in widths.items():
+        target = int(round(width * scale / granularity)) * granularity
+        out[name] = min(width, max(floor, target))
+    return out
+
+
+def uniformly_pruned(model: nn.Module, example: torch.Tensor, scale: float, granularity: int,
+                     min_channels: int) -> nn.Module:
+    """A copy of `model` with every group pruned (by L2 norm) to `scale` of its width."""
+    pruned = copy.deepcopy(model)
+    groups = channel_groups(pruned, example)
+    targets = uniform_widths({g.name: g.width for g in groups}, scale, granularity, min_channels)
+    for name, width in targets.items():
+        current = {g.name: g for g in channel_groups(pruned, example)}[name]
+        if width < current.width:
+            prune_group(pruned, current, width)
+    return pruned

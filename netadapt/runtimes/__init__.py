@@ -1,1 +1,0 @@
-"""Runtimes a latency is measured under: ONNX Runtime (the deployment default) and torch eager."""

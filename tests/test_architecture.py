@@ -1,0 +1,62 @@
+"""The package's layering holds: import-linter's contracts (pyproject.toml) are kept, a forbidden import breaks
+them with a message naming it, there is no import circle, and every subpackage says what lives in it."""
+
+import ast
+import re
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import grimp
+
+REPO = Path(__file__).resolve().parent.parent
+LINT = "import sys; from importlinter.cli import lint_imports_command; sys.exit(lint_imports_command())"
+
+
+def lint_imports(root: Path) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-c", LINT, "--config", str(root / "pyproject.toml")], cwd=root,
+                          capture_output=True, text=True, timeout=300)
+
+
+def test_every_import_contract_is_kept():
+    proc = lint_imports(REPO)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    assert "Contracts: 6 kept, 0 broken." in proc.stdout
+
+
+def test_an_import_of_a_model_family_into_the_engine_breaks_a_contract_naming_it(tmp_path):
+    shutil.copytree(REPO / "netadapt", tmp_path / "netadapt", ignore=shutil.ignore_patterns("__pycache__"))
+    shutil.copy(REPO / "pyproject.toml", tmp_path / "pyproject.toml")
+    engine = tmp_path / "netadapt" / "pruning" / "engine.py"
+    text = engine.read_text()
+    anchor = "from netadapt.pruning.groups import"
+    engine.write_text(text.replace(anchor, "from netadapt.models.fastdepth import FastDepth  # noqa\n" + anchor, 1))
+    line = engine.read_text().splitlines().index("from netadapt.models.fastdepth import FastDepth  # noqa") + 1
+    proc = lint_imports(tmp_path)
+    assert proc.returncode == 1
+    assert "netadapt.pruning is not allowed to import netadapt.models:" in proc.stdout
+    assert f"netadapt.pruning.engine -> netadapt.models.fastdepth (l.{line})" in proc.stdout
+
+
+def test_no_module_of_the_package_is_in_an_import_circle():
+    graph = grimp.build_graph("netadapt")
+    circles = [(a, b) for a in graph.modules for b in graph.find_modules_directly_imported_by(a)
+               if graph.chain_exists(importer=b, imported=a)]
+    assert circles == []
+
+
+def test_every_subpackage_says_what_lives_in_it():
+    for init in sorted((REPO / "netadapt").rglob("__init__.py")):
+        doc = ast.get_docstring(ast.parse(init.read_text()))
+        assert doc and len(doc) > 40, f"{init.relative_to(REPO)} has no docstring saying what lives there"
+
+
+def test_the_architecture_page_names_every_module_and_only_modules_that_exist():
+    page = (REPO / "docs" / "architecture.md").read_text()
+    named = set(re.findall(r"`(netadapt/[\w/]+\.py)`", page))
+    modules = {str(p.relative_to(REPO)) for p in (REPO / "netadapt").rglob("*.py") if p.name != "__init__.py"}
+    modules.discard("netadapt/__main__.py")
+    named.discard("netadapt/__init__.py")
+    assert sorted(modules - named) == []
+    assert sorted(named - modules) == []
