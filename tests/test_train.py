@@ -10,6 +10,7 @@ import torch
 
 from netadapt import create_model
 from netadapt.app.cli import main
+from netadapt.errors import ConfigError
 from netadapt.pruning.finetune import TrainingDiverged, finetune, lr_factor
 from netadapt.runs.config import TrainConfig, config_from_dict
 from netadapt.tasks import create_task
@@ -160,6 +161,7 @@ def test_train_writes_a_learning_curve_and_resumes_after_a_kill(write_yaml, tmp_
     assert curve[0].startswith("step,seconds,train_loss,val_rmse,") and "test_delta1" in curve[0]
     assert [line.split(",")[0] for line in curve[1:]] == ["2", "4", "6"]
     assert set(json.loads((whole / "metrics.json").read_text())["test"]) >= {"delta1", "rmse"}
+    assert (whole / "learning_curve.png").stat().st_size > 0 and (whole / "examples.png").stat().st_size > 0
     # A training killed right after its second scored step.
     import netadapt.app.reference as reference
 
@@ -183,3 +185,45 @@ def test_train_writes_a_learning_curve_and_resumes_after_a_kill(write_yaml, tmp_
     a = torch.load(whole / "model.pt", weights_only=True)["state_dict"]
     b = torch.load(cut / "model.pt", weights_only=True)["state_dict"]
     assert all(torch.allclose(a[k].float(), b[k].float(), atol=1e-6) for k in a)
+
+
+class DistillOnlyTask(NaNTask):
+    """The depth task's data with a task loss of zero: only the distillation term trains."""
+
+    def loss(self, output, target):
+        return output.sum() * 0.0
+
+
+def test_distillation_pulls_the_network_towards_its_teacher():
+    cfg = small_cfg()
+    task = DistillOnlyTask(cfg)
+    teacher = create_model(config_from_dict({**SMALL, "seed": 7}))
+    student = create_model(cfg)
+    rgb = torch.stack([task.dataset("val")[i][0] for i in range(4)])
+
+    def gap():
+        with torch.no_grad():
+            return float((student.eval()(rgb) - teacher.eval()(rgb)).abs().mean())
+
+    before = gap()
+    finetune(student, task, TrainConfig(steps=30, batch_size=4, optimizer="adamw", lr=0.003, distill=1.0),
+             progress=False, teacher=teacher)
+    assert gap() < 0.5 * before
+    assert all(p.is_contiguous() for p in teacher.parameters())  # the caller's teacher is left as it was
+
+
+def test_distillation_without_a_teacher_is_an_error_naming_the_fine_tune():
+    cfg = small_cfg()
+    with pytest.raises(ConfigError, match=r"^short: distill is 0.5 but this fine-tune has no teacher network"):
+        finetune(create_model(cfg), create_task(cfg), TrainConfig(steps=1, batch_size=2, distill=0.5),
+                 progress=False, desc="short")
+    with pytest.raises(ConfigError, match=r"^pretrain.distill: 0.5, but the reference network trains from scratch"):
+        small_cfg(pretrain={"distill": 0.5})
+
+
+def test_segmentation_distills_by_kl_divergence_of_class_distributions():
+    task = create_task(config_from_dict({"input_size": [32, 32], "task": {"name": "segmentation", "metric": "miou"},
+                                         "model": {"name": "unet"}}))
+    logits = torch.randn(2, task.num_classes, 8, 8)
+    assert float(task.distill_loss(logits, logits)) == pytest.approx(0.0, abs=1e-6)
+    assert float(task.distill_loss(logits, torch.randn_like(logits))) > 0.1

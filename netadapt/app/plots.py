@@ -131,8 +131,6 @@ def plot_examples(run_dir: str | Path, out: str | Path | None = None, count: int
     The task draws its own targets and outputs (`example_image`); for a task without it this is an error, or,
     with `required=False`, nothing is drawn and None returned.
     """
-    import torch
-
     run_dir = Path(run_dir)
     cfg, task, reference, final = load_run_models(run_dir)
     if not callable(getattr(task, "example_image", None)):
@@ -140,27 +138,58 @@ def plot_examples(run_dir: str | Path, out: str | Path | None = None, count: int
             return None
         raise ConfigError(f"--what examples: task {cfg.task.name} has no example_image(tensor, kind) method to "
                           f"draw its targets and outputs; draw channels or trajectory instead")
+    return draw_examples(task, [("reference", reference), ("pruned", final)], Path(out) if out else
+                         run_dir / "examples.png", count,
+                         f"{cfg.task.name} on test images: reference and pruned network (same colour scale per row)")
+
+
+def draw_examples(task, models: list, out: Path, count: int = 4, title: str = "") -> Path:
+    """The first `count` test images: input, ground truth and each (title, model)'s output, one row each."""
+    import torch
+
     data = task.dataset("test")
     count = min(count, len(data))
-    fig, axes = plt.subplots(count, 4, figsize=(10, 2.5 * count), squeeze=False)
+    fig, axes = plt.subplots(count, 2 + len(models), figsize=(2.5 * (2 + len(models)), 2.5 * count),
+                             squeeze=False)
     for row in range(count):
         rgb, target = data[row]
         with torch.no_grad():
-            outputs = [m(rgb[None])[0] for m in (reference, final)]
+            outputs = [model.eval()(rgb[None])[0] for _, model in models]
         truth, style = task.example_image(torch.as_tensor(target), "target")
         style.setdefault("vmax", float(np.nanmax(truth)))  # one colour scale per row
         panels = [(rgb.permute(1, 2, 0).numpy(), "rgb", {}), (truth, "ground truth", style)]
-        panels += [(task.example_image(o, "output")[0], title, style) for o, title in zip(outputs, ("reference",
-                                                                                                    "pruned"))]
-        for ax, (image, title, kwargs) in zip(axes[row], panels):
+        panels += [(task.example_image(o, "output")[0], name, style) for o, (name, _) in zip(outputs, models)]
+        for ax, (image, name, kwargs) in zip(axes[row], panels):
             ax.imshow(image, **kwargs)
             ax.set_xticks([])
             ax.set_yticks([])
             if row == 0:
-                ax.set_title(title, fontsize=9)
-    fig.suptitle(f"{cfg.task.name} on test images: reference and pruned network (same colour scale per row)",
-                 fontsize=10)
-    return _save(fig, Path(out) if out else run_dir / "examples.png")
+                ax.set_title(name, fontsize=9)
+    if title:
+        fig.suptitle(title, fontsize=10)
+    return _save(fig, out)
+
+
+def plot_learning_curve(train_dir: str | Path, metric: str, out: str | Path | None = None) -> Path:
+    """A reference network's learning curve (`netadapt train` with pretrain.eval_every): `metric` and RMSE or
+    the loss on the test split against training steps."""
+    train_dir = Path(train_dir)
+    rows = read_rows(train_dir / "learning_curve.csv")
+    if not rows:
+        raise ConfigError(f"{train_dir}: no learning_curve.csv (train with pretrain.eval_every set)")
+    steps = [r["step"] for r in rows]
+    second = "rmse" if "test_rmse" in rows[0] else None
+    fig, ax = plt.subplots(figsize=(6, 3.6))
+    ax.plot(steps, [r[f"test_{metric}"] for r in rows], "o-", color="C0", label=f"test {metric}")
+    ax.set_xlabel("training steps")
+    ax.set_ylabel(f"test {metric}", color="C0")
+    ax.grid(alpha=0.3)
+    if second:
+        twin = ax.twinx()
+        twin.plot(steps, [r[f"test_{second}"] for r in rows], "s--", color="C1", label=f"test {second}")
+        twin.set_ylabel(f"test {second} [m]", color="C1")
+    ax.set_title(f"Reference network: learning curve ({rows[-1]['step']} steps)", fontsize=10)
+    return _save(fig, Path(out) if out else train_dir / "learning_curve.png")
 
 
 def plot_run(run_dir: str | Path, what: str = "all", out: str | Path | None = None) -> list[Path]:

@@ -9,6 +9,7 @@ from typing import Any
 
 import torch
 
+from netadapt.app.plots import draw_examples, plot_learning_curve
 from netadapt.errors import ConfigError
 from netadapt.io import write_json_atomic, write_text_atomic
 from netadapt.pruning.finetune import TrainState, finetune, resolve_device
@@ -21,10 +22,11 @@ __all__ = ["train_reference", "evaluate_checkpoint", "model_config_of_checkpoint
 
 
 def train_reference(cfg: RunConfig, out_dir: str | Path, resume: bool = False, progress: bool = True) -> dict:
-    """Train the configured model with `pretrain:` settings; write model.pt, config.yaml and metrics.json.
+    """Train the configured model with `pretrain:` settings; write model.pt, config.yaml, metrics.json and
+    examples.png.
 
     With `pretrain.eval_every`, the network is scored on the val and test splits every that many steps
-    (learning_curve.csv) and the training state is saved there (state.pt), so `resume=True` continues a killed
+    (learning_curve.csv and .png) and the training state is saved there (state.pt), so `resume=True` continues a killed
     training from its last scored step, on the same batches the uninterrupted training would have seen.
     """
     out_dir = Path(out_dir)
@@ -58,7 +60,17 @@ def train_reference(cfg: RunConfig, out_dir: str | Path, resume: bool = False, p
     save_checkpoint(out_dir / "model.pt", model, cfg.model, extra={"val": metrics, "steps": steps,
                                                                    "input_size": list(cfg.input_size)})
     write_json_atomic(out_dir / "metrics.json", summary)
+    _draw(cfg, task, model.cpu(), out_dir, bool(curve))
     return summary
+
+
+def _draw(cfg: RunConfig, task, model, out_dir: Path, curve: bool) -> None:
+    """learning_curve.png (with a learning curve) and examples.png (for a task that draws its images)."""
+    if curve:
+        plot_learning_curve(out_dir, cfg.task.metric)
+    if callable(getattr(task, "example_image", None)):
+        draw_examples(task, [("reference", model)], out_dir / "examples.png", count=4,
+                      title=f"reference network after {cfg.pretrain.steps} steps, on test images")
 
 
 def _start_or_resume(cfg: RunConfig, out_dir: Path, model, resume: bool) -> tuple[TrainState | None, list[dict]]:

@@ -430,7 +430,7 @@ class NetAdapt:
             model = uniformly_pruned(reference, self.example.to(self.device), scale, self.na.granularity,
                                      self.na.min_channels)
             finetune(model, self.task, self.na.short_term, device=self.device, seed=self._seed(10_000, index),
-                     workers=self.cfg.data.workers, progress=False)
+                     workers=self.cfg.data.workers, progress=False, teacher=reference)
             metrics = self.task.evaluate(model, "val", device=self.device)
             rows.append({"scale": scale, "resource": self._resource(model),
                          **{f"val_{k}": v for k, v in metrics.items()}})
@@ -449,7 +449,7 @@ class NetAdapt:
             if self.na.long_term.steps > 0:
                 self._log(f"long-term fine-tune ({self.na.long_term.steps} steps)")
                 finetune(current, self.task, self.na.long_term, device=self.device, seed=self.cfg.seed + 1,
-                         workers=self.cfg.data.workers, progress=self.progress, desc="long-term")
+                         workers=self.cfg.data.workers, progress=self.progress, desc="long-term", teacher=reference)
             save_checkpoint(final_path, current, self.cfg.model,
                             extra={"prune_history": prune_history, "input_size": list(self.cfg.input_size)})
         final_test = self.task.evaluate(current, "test", device=self.device)

@@ -6,6 +6,7 @@ decay 1e-4, batch 8), for a fixed number of mini-batches, seeded, on CPU or CUDA
 
 from __future__ import annotations
 
+import copy
 import math
 import time
 from dataclasses import dataclass
@@ -95,14 +96,25 @@ def make_optimizer(model: nn.Module, cfg: Any) -> torch.optim.Optimizer:
     return torch.optim.SGD(model.parameters(), lr=cfg.lr, momentum=cfg.momentum, weight_decay=cfg.weight_decay)
 
 
+def distill_loss(task: Any, output: torch.Tensor, teacher_output: torch.Tensor) -> torch.Tensor:
+    """How far the network's output is from the teacher's: the task's `distill_loss` if it has one, else L1."""
+    own = getattr(task, "distill_loss", None)
+    return own(output, teacher_output) if own is not None else (output - teacher_output).abs().mean()
+
+
 def finetune(model: nn.Module, task: Any, cfg: Any, *, device: torch.device | str = "cpu", seed: int = 0,
              workers: int = 0, progress: bool = True, desc: str = "train", resume: TrainState | None = None,
-             stop_at: int | None = None) -> TrainResult:
+             stop_at: int | None = None, teacher: nn.Module | None = None) -> TrainResult:
     """Train `model` in place for `cfg.steps` mini-batches of `task`'s train split.
 
     `resume` continues a fine-tune from the state an earlier call returned; `stop_at` ends this call before that
-    step (the schedule still spans `cfg.steps`), and the result's `state` is where to continue.
+    step (the schedule still spans `cfg.steps`), and the result's `state` is where to continue. With
+    `cfg.distill` > 0 the loss adds that weight times the distance to `teacher`'s output on the same batch (the
+    parent network for a proposal, the reference for the long-term fine-tune).
     """
+    if getattr(cfg, "distill", 0.0) > 0 and teacher is None:
+        raise ConfigError(f"{desc}: distill is {cfg.distill} but this fine-tune has no teacher network (the "
+                          f"reference's own training has none); set distill: 0 there")
     device = torch.device(device)
     start_step = resume.step if resume is not None else 0
     stop = cfg.steps if stop_at is None else min(stop_at, cfg.steps)
@@ -111,6 +123,10 @@ def finetune(model: nn.Module, task: Any, cfg: Any, *, device: torch.device | st
     memory_format = torch.channels_last if cfg.channels_last else torch.contiguous_format
     if cfg.channels_last:
         model.to(memory_format=torch.channels_last)
+    if teacher is not None and getattr(cfg, "distill", 0.0) > 0:
+        teacher = copy.deepcopy(teacher).to(device, memory_format=memory_format).eval()  # the caller's stays as is
+    else:
+        teacher = None
     optimizer = make_optimizer(model, cfg)
     scheduler = torch.optim.lr_scheduler.LambdaLR(optimizer, lambda s: lr_factor(s, cfg))
     if resume is not None:
@@ -128,7 +144,12 @@ def finetune(model: nn.Module, task: Any, cfg: Any, *, device: torch.device | st
             rgb, target = next(batches)
             rgb = rgb.to(device, memory_format=memory_format, non_blocking=True)
             target = target.to(device, non_blocking=True)
-            loss = task.loss(model(rgb), target)
+            output = model(rgb)
+            loss = task.loss(output, target)
+            if teacher is not None:
+                with torch.no_grad():
+                    teacher_output = teacher(rgb)
+                loss = loss + cfg.distill * distill_loss(task, output, teacher_output)
             value = float(loss.detach())
             if not math.isfinite(value):
                 raise TrainingDiverged(f"{desc}: loss became {value} at step {step}; lower the learning rate")

@@ -65,14 +65,15 @@ class ProposalOutcome:
 
 
 def evaluate_proposal(job: ProposalJob, context: IterationContext) -> ProposalOutcome:
-    """Prune a copy of the parent (L2 norm), short-term fine-tune it with the job's seed, score it on `val`."""
+    """Prune a copy of the parent (L2 norm), short-term fine-tune it with the job's seed (distilling from the
+    parent where `short_term.distill` says so), score it on `val`."""
     start = time.perf_counter()
     cfg = context.config
     task = context.task if context.task is not None else config_task(cfg)
     device = resolve_device(cfg.device)
     model = pruned_copy(context.parent, job.group, job.proposal.width)
     finetune(model, task, cfg.netadapt.short_term, device=device, seed=job.seed, workers=cfg.data.workers,
-             progress=False)
+             progress=False, teacher=context.parent)
     metrics = task.evaluate(model, "val", device=device)
     return ProposalOutcome(metrics=metrics, model=model.cpu(), seconds=time.perf_counter() - start)
 

@@ -102,7 +102,9 @@ class TaskConfig:
 @dataclass(frozen=True)
 class TrainConfig:
     """A fine-tune: SGD with momentum on the task loss, for `steps` mini-batches (the paper's settings), or AdamW
-    (`optimizer: adamw`, which trains a network from scratch faster here)."""
+    (`optimizer: adamw`, which trains a network from scratch faster here). `distill` > 0 adds that weight times
+    the distance to a teacher's output (the parent network for a proposal, the reference for the long-term
+    fine-tune): a sharper signal from few steps."""
 
     steps: int = field(default=600, metadata={"min": 0})
     batch_size: int = field(default=8, metadata={"min": 1})
@@ -116,6 +118,7 @@ class TrainConfig:
     warmup_steps: int = field(default=0, metadata={"min": 0})
     channels_last: bool = True
     max_grad_norm: float | None = field(default=None, metadata={"min": 0, "min_exclusive": True})
+    distill: float = field(default=0.0, metadata={"min": 0})
 
 
 @dataclass(frozen=True)
@@ -124,6 +127,12 @@ class PretrainConfig(TrainConfig):
     `eval_every` steps (its learning curve) and keeps a state there to resume from."""
 
     eval_every: int | None = field(default=None, metadata={"min": 1})
+
+    def __post_init__(self):
+        if self.distill > 0:
+            raise ConfigError(f"pretrain.distill: {self.distill}, but the reference network trains from scratch "
+                              f"with no teacher to distil from; set it to 0 (distill is for netadapt.short_term "
+                              f"and netadapt.long_term)")
 
 
 @dataclass(frozen=True)

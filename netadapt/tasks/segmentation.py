@@ -69,6 +69,11 @@ class SegmentationTask:
                              f"set the model's output classes to {self.num_classes}")
         return F.cross_entropy(output, target.long())
 
+    def distill_loss(self, output: torch.Tensor, teacher_output: torch.Tensor) -> torch.Tensor:
+        """KL divergence from the teacher's class distribution to the network's, averaged over pixels."""
+        return F.kl_div(F.log_softmax(output, 1), F.log_softmax(teacher_output, 1), log_target=True,
+                        reduction="none").sum(1).mean()
+
     @torch.no_grad()
     def evaluate(self, model: nn.Module, split: str, device: torch.device | str = "cpu",
                  batch_size: int = 8) -> dict[str, float]:
