@@ -15,7 +15,7 @@ LINT = "import sys; from importlinter.cli import lint_imports_command; sys.exit(
 
 
 def lint_imports(root: Path) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-c", LINT, "--config", str(root / "pyproject.toml")], cwd=root,
+    return subprocess.run([sys.executable, "-c", LINT, str(root / "pyproject.toml"), "--no-cache"], cwd=root,
                           capture_output=True, text=True, timeout=300)
 
 
@@ -46,8 +46,11 @@ def test_no_module_of_the_package_is_in_an_import_circle():
     assert circles == []
 
 
-def test_every_subpackage_says_what_lives_in_it():
-    for init in sorted((REPO / "netadapt").rglob("__init__.py")):
+def test_every_subpackage_is_a_package_that_says_what_lives_in_it():
+    folders = {p.parent for p in (REPO / "netadapt").rglob("*.py") if "__pycache__" not in p.parts}
+    for folder in sorted(folders):
+        init = folder / "__init__.py"
+        assert init.is_file(), f"{folder.relative_to(REPO)} has no __init__.py (import-linter skips namespace packages)"
         doc = ast.get_docstring(ast.parse(init.read_text()))
         assert doc and len(doc) > 40, f"{init.relative_to(REPO)} has no docstring saying what lives there"
 
