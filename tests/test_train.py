@@ -227,3 +227,21 @@ def test_segmentation_distills_by_kl_divergence_of_class_distributions():
     logits = torch.randn(2, task.num_classes, 8, 8)
     assert float(task.distill_loss(logits, logits)) == pytest.approx(0.0, abs=1e-6)
     assert float(task.distill_loss(logits, torch.randn_like(logits))) > 0.1
+
+
+def test_the_batches_are_those_a_seeded_shuffling_dataloader_gives_and_resume_mid_epoch_continues_them():
+    from torch.utils.data import DataLoader, TensorDataset
+
+    from netadapt.pruning.finetune import _batches
+
+    data = TensorDataset(torch.arange(22))
+    seed = 3
+    expected = []
+    for epoch in range(2):  # the definition runs were seeded with before resuming existed
+        gen = torch.Generator().manual_seed(seed * 100_003 + epoch)
+        expected += [b[0].tolist() for b in DataLoader(data, batch_size=4, shuffle=True, drop_last=True,
+                                                       generator=gen)]
+    batches = _batches(data, 4, seed, 0)
+    assert [next(batches)[0].tolist() for _ in range(10)] == expected
+    resumed = _batches(data, 4, seed, 0, start_step=7)
+    assert [next(resumed)[0].tolist() for _ in range(3)] == expected[7:]

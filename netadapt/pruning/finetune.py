@@ -81,7 +81,10 @@ def _batches(dataset, batch_size: int, seed: int, workers: int, start_step: int 
     while True:
         # Reseeding torch per epoch also gives augmenting data sets (NYU) new draws each epoch with workers=0.
         torch.manual_seed(seed * 100_003 + epoch)
-        order = torch.randperm(n, generator=torch.Generator().manual_seed(seed * 100_003 + epoch)).tolist()
+        gen = torch.Generator().manual_seed(seed * 100_003 + epoch)
+        # The draw DataLoader(shuffle=True, generator=gen) makes before shuffling: the batches stay those it gave.
+        torch.empty((), dtype=torch.int64).random_(generator=gen)
+        order = torch.randperm(n, generator=gen).tolist()
         batches = [order[i:i + batch_size] for i in range(skip * batch_size, n, batch_size)]
         if drop_last and batches and len(batches[-1]) < batch_size:
             batches.pop()
