@@ -22,7 +22,7 @@ task:
   name: depth
   metric: delta1
 pretrain:
-  steps: 8000
+  steps: 6000
   batch_size: 8
   optimizer: adamw
   lr: 0.001
