@@ -52,7 +52,7 @@ def test_experiments_load(repo_root):
     ("netadapt:\n  granularity: 0\n", "netadapt.granularity: must be at least 1, got 0"),
     ("netadapt:\n  short_term:\n    stepz: 3\n",
      "netadapt.short_term.stepz: unknown key (allowed under netadapt.short_term: steps, batch_size, optimizer, lr, "
-     "momentum, weight_decay, schedule, step_every, step_gamma, warmup_steps, channels_last, max_grad_norm)"),
+     "momentum, weight_decay, schedule, step_every, step_gamma, warmup_steps, channels_last, max_grad_norm, distill)"),
     ("resource:\n  threads: 0\n", "resource.threads: must be at least 1, got 0"),
     ("resource:\n  oracle: flops\n",
      "resource.oracle: unknown oracle 'flops' (registered: latency, lut, macs, params)"),
