@@ -186,6 +186,40 @@ def test_lut_oracle_fast_path_matches_tracing_the_model():
     assert oracle.predict_widths(reference_widths(cfg)) == pytest.approx(oracle.resource(model))
 
 
+def test_the_pricer_prices_every_pruned_descendant_as_tracing_does_and_the_search_finds_the_same_widths():
+    import torch
+
+    from netadapt.pruning.groups import channel_groups, pruned_copy
+    from netadapt.pruning.search import search_width
+
+    cfg = tiny_config()
+    template = model_template(cfg)
+    sigs = enumerate_signatures(template, reference_widths(cfg), granularity=8, grid_points=3)
+    table = LatencyTable(meta(), [entry(s, 0.001 * s.in_channels * s.out_channels + 0.01) for s in sigs])
+    oracle = LutOracle(table, (64, 64), template)
+    model = create_model(cfg)
+    price = oracle.pricer_for(model)
+    groups = channel_groups(model, torch.zeros(1, 3, 64, 64))
+    for group in groups:
+        pruned = pruned_copy(model, group, 8)
+        assert price(pruned) == oracle.resource(pruned)
+    target = oracle.resource(model) * 0.97
+    assert [search_width(model, g, target, price, 8, 8) for g in groups] == \
+        [search_width(model, g, target, oracle.resource, 8, 8) for g in groups]
+
+
+def test_no_pricer_for_a_model_the_template_does_not_describe():
+    from torch import nn
+
+    cfg = tiny_config()
+    oracle = LutOracle(LatencyTable(meta(), []), (64, 64), model_template(cfg))
+    other = create_model(config_from_dict({"input_size": [64, 64], "model": {
+        "name": "fastdepth", "widths": TINY_WIDTHS, "skip": "none"}}))
+    assert oracle.pricer_for(other) is None  # same class and widths, other structure: its signatures differ
+    assert oracle.pricer_for(nn.Sequential(nn.Conv2d(3, 8, 3))) is None  # no widths
+    assert LutOracle(LatencyTable(meta(), []), (64, 64)).pricer_for(create_model(cfg)) is None  # no template
+
+
 def test_fit_calibration_recovers_known_scales():
     import numpy as np
 

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any, Iterable
+from typing import Any, Callable, Iterable
 
 from torch import nn
 
@@ -34,6 +34,19 @@ class LutOracle:
 
     def predict_signatures(self, signatures: Iterable[LayerSignature]) -> float:
         return self.table.predict(signatures)
+
+    def pricer_for(self, model: nn.Module) -> Callable[[nn.Module], float] | None:
+        """A tracing-free price for `model` and every network pruned from it, or None.
+
+        Valid when the widths template reproduces `model`'s traced signatures exactly: pruning then changes only
+        channel counts, which the template maps from the pruned network's `widths`. Checked here, once.
+        """
+        widths = getattr(model, "widths", None)
+        if self.template is None or widths is None:
+            return None
+        if self.template.signatures_for(tuple(widths)) != trace_signatures(model, self.input_size):
+            return None
+        return lambda pruned: self.predict_widths(tuple(pruned.widths))
 
     def predict_widths(self, widths: tuple[int, ...] | list[int]) -> float:
         """Latency of the configured model rebuilt with `widths`: no model, no tracing (microseconds)."""

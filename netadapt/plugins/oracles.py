@@ -20,7 +20,12 @@ ENTRY_POINT_GROUP = "netadapt.oracles"
 
 @runtime_checkable
 class Oracle(Protocol):
-    """Measures one resource of a model. `breakdown` gives per-layer values where the oracle has them."""
+    """Measures one resource of a model. `breakdown` gives per-layer values where the oracle has them.
+
+    An oracle may also offer `pricer_for(model) -> Callable | None`: a faster function giving the same value as
+    `resource` for `model` and every network pruned from it (the width search calls it on each probe), or None
+    where it cannot promise that.
+    """
 
     name: str
     unit: str

@@ -198,9 +198,11 @@ class NetAdapt:
         return (self.cfg.seed * 1_000_003 + iteration * 1_009 + group_index) % (2**31)
 
     def _propose(self, model: nn.Module, groups: list[ChannelGroup], iteration: int, target: float) -> list[Proposal]:
+        pricer = getattr(self.oracle, "pricer_for", None)
+        price = (pricer(model) if pricer is not None else None) or self._resource
         proposals = []
         for index, group in enumerate(groups):
-            choice = search_width(model, group, target, self._resource, self.na.granularity, self.na.min_channels)
+            choice = search_width(model, group, target, price, self.na.granularity, self.na.min_channels)
             if choice is not None:
                 proposals.append(Proposal(iteration, group.name, index, choice.width, choice.resource))
         return proposals

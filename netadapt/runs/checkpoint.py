@@ -99,8 +99,8 @@ def read_checkpoint(path: str | Path) -> dict:
         if found:
             raise ModelError(f"{path}: refused: the file holds a pickled {found.group(1)} object, and netadapt never "
                              f"unpickles code from a file (only tensors, numbers, strings, lists and dicts); save the "
-                             f"model's state_dict with netadapt.runs.checkpoint.save_checkpoint from a Python session you "
-                             f"trust") from None
+                             f"model's state_dict with netadapt.runs.checkpoint.save_checkpoint from a Python session "
+                             f"you trust") from None
         raise ModelError(f"{path}: not a loadable netadapt checkpoint: truncated, damaged or not a checkpoint at all "
                          f"({_reason(err, path)}); {_FIX}") from None
     if not isinstance(payload, dict) or payload.get("format") != CHECKPOINT_FORMAT:
