@@ -1,0 +1,228 @@
+"""NetAdapt against width scaling at equal measured latency: the curves, the points, and the verdict.
+
+From a finished NetAdapt run, every network below gets the same long-term fine-tune (the run's
+`netadapt.long_term` recipe with `--steps` steps, distillation as the run configures it) from the reference's
+weights (baselines) or from its iteration checkpoint (NetAdapt), is scored on a test split of `--test-samples`
+scenes, predicted by the run's latency table, and finally timed end to end in ONNX Runtime, all interleaved in one
+sitting on a quiet machine:
+
+- uniform width scaling at each `--uniform` factor, and one-shot global L2 pruning at each `--keep` ratio (curves);
+- the published pruned FastDepth shape, when the run prunes that model;
+- NetAdapt's final network and its networks after the `--intermediate` iterations;
+- the networks that decide the verdict, with `--seeds` seeds each: NetAdapt's final, and the uniform and global
+  L2 networks whose table-predicted latency matches it.
+
+Every fine-tuned network is written to DIR/NAME-seedS.pt as it finishes, so a killed benchmark resumes where it
+stopped; timing happens once all are there. Writes a JSON of every row and one figure (test metric against
+measured latency, the seeds' spread as error bars).
+
+    python benchmarks/bench_head_to_head.py runs/fastdepth --steps 1000 --out benchmarks/results/head-to-head
+"""
+
+from __future__ import annotations
+
+import argparse
+import copy
+import dataclasses
+import statistics
+import sys
+import time
+from pathlib import Path
+
+import torch
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from bench_headline import global_l2_widths, largest_fitting, paper_widths, prune_to  # noqa: E402
+from quiet import wait_until_quiet  # noqa: E402
+
+from netadapt.app.plots import load_run_models  # noqa: E402
+from netadapt.io import write_json_atomic  # noqa: E402
+from netadapt.oracles import create_oracle  # noqa: E402
+from netadapt.oracles.latency import LatencyOracle  # noqa: E402
+from netadapt.plugins.tasks import create_task  # noqa: E402
+from netadapt.pruning.engine import restore_pruned  # noqa: E402
+from netadapt.pruning.finetune import finetune  # noqa: E402
+from netadapt.pruning.uniform import uniformly_pruned  # noqa: E402
+from netadapt.runs.checkpoint import read_checkpoint, save_checkpoint  # noqa: E402
+from netadapt.runs.rundir import read_rows  # noqa: E402
+
+
+@dataclasses.dataclass(frozen=True)
+class Candidate:
+    name: str
+    family: str  # reference | netadapt | uniform | global_l2 | published
+    knob: float | None  # the width factor, keep ratio or iteration
+    seeds: int
+    start: torch.nn.Module = dataclasses.field(repr=False)
+
+
+def netadapt_network(run_dir: Path, reference, iteration: int, example) -> torch.nn.Module:
+    """The pruned network after `iteration`, with its short-term-fine-tuned weights, before any long-term one."""
+    payload = read_checkpoint(run_dir / "checkpoints" / f"iter-{iteration:04d}.pt")
+    model = restore_pruned(reference, payload["extra"]["prune_history"], example)
+    model.load_state_dict(payload["state_dict"])
+    return model
+
+
+def candidates(run_dir: Path, cfg, reference, args) -> list[Candidate]:
+    na = cfg.netadapt
+    example = torch.zeros(1, 3, *cfg.input_size)
+    table = create_oracle(cfg, "lut") if cfg.resource.table else create_oracle(cfg)
+    last = len(read_rows(run_dir / "history.csv")) - 1
+    final = netadapt_network(run_dir, reference, last, example)
+    target = table.resource(final)
+    out = [Candidate("reference", "reference", None, 1, reference),
+           Candidate("NetAdapt final", "netadapt", float(last), args.seeds, final)]
+    for it in args.intermediate:
+        if it < last:
+            out.append(Candidate(f"NetAdapt iter {it}", "netadapt", float(it), 1,
+                                 netadapt_network(run_dir, reference, it, example)))
+
+    def uniform(s):
+        return uniformly_pruned(reference, example, s, na.granularity, na.min_channels)
+
+    def global_l2(k):
+        return prune_to(reference, example, global_l2_widths(reference, example, k, na.granularity, na.min_channels))
+
+    for s in args.uniform:
+        out.append(Candidate(f"uniform x{s:.2f}", "uniform", s, 1, uniform(s)))
+    for k in args.keep:
+        out.append(Candidate(f"global L2 keep {k:.0%}", "global_l2", k, 1, global_l2(k)))
+    s, model = largest_fitting(uniform, table.resource, target, 0.05, 1.0)
+    out.append(Candidate(f"uniform x{s:.3f} (at NetAdapt's latency)", "uniform", s, args.seeds, model))
+    k, model = largest_fitting(global_l2, table.resource, target, 0.05, 1.0)
+    out.append(Candidate(f"global L2 keep {k:.1%} (at NetAdapt's latency)", "global_l2", k, args.seeds, model))
+    paper = paper_widths(reference, example, cfg)
+    if paper is not None:
+        out.append(Candidate("published pruned shape", "published", None, 1, prune_to(reference, example, paper)))
+    return out
+
+
+def fine_tuned(work: Path, c: Candidate, seed: int, cfg, task, reference, recipe) -> torch.nn.Module:
+    """The candidate after the common long-term fine-tune with `seed`, from DIR if an earlier call made it."""
+    model = copy.deepcopy(c.start)
+    if c.family == "reference":
+        return model
+    path = work / f"{c.name.replace(' ', '_').replace('%', 'pct')}-seed{seed}.pt"
+    if path.is_file():
+        model.load_state_dict(read_checkpoint(path)["state_dict"])
+        return model
+    finetune(model, task, recipe, seed=cfg.seed + 1 + 1000 * seed, progress=True, desc=f"{c.name[:24]} s{seed}",
+             teacher=reference)
+    save_checkpoint(path, model, cfg.model, extra={"candidate": c.name, "seed": seed})
+    return model
+
+
+def verdict(rows: list[dict], metric: str) -> dict:
+    """The issue's targets, each met or missed: speedup and metric lost against the reference, and the margin
+    over the best baseline at NetAdapt's latency against twice the larger seed spread."""
+    by_name = {r["name"]: r for r in rows}
+    ref, final = by_name["reference"], by_name["NetAdapt final"]
+    at_latency = [r for r in rows if r["name"].endswith("(at NetAdapt's latency)")]
+    best = max(at_latency, key=lambda r: r[f"test_{metric}"])
+    speedup = ref["latency_ms"] / final["latency_ms"]
+    lost = ref[f"test_{metric}"] - final[f"test_{metric}"]
+    margin = final[f"test_{metric}"] - best[f"test_{metric}"]
+    spread = max(final[f"test_{metric}_sd"], best[f"test_{metric}_sd"])
+    checks = {"speedup >= 2.0": speedup >= 2.0, "lost <= 0.01": lost <= 0.01,
+              "margin >= 0.01": margin >= 0.01, "margin > 2 x spread": margin > 2 * spread}
+    lines = [f"speedup {speedup:.2f}x, {metric} lost {lost:+.4f}; best baseline at NetAdapt's latency: {best['name']} "
+             f"({best['latency_ms']:.2f} ms), margin {margin:+.4f}, larger seed spread {spread:.4f}"]
+    lines += [f"  {name}: {'met' if ok else 'MISSED'}" for name, ok in checks.items()]
+    return {"speedup": speedup, "lost": lost, "best_baseline": best["name"], "margin": margin, "spread": spread,
+            "checks": checks, "lines": lines}
+
+
+def plot(rows: list[dict], metric: str, out: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(7, 4.5))
+    styles = {"uniform": ("o-", "C1", "uniform width scaling"), "global_l2": ("s-", "C2", "global L2, one shot"),
+              "netadapt": ("D-", "C0", "NetAdapt (iterations)"), "published": ("*", "C3", "published pruned shape"),
+              "reference": ("^", "k", "reference")}
+    for family, (marker, colour, label) in styles.items():
+        points = sorted((r for r in rows if r["family"] == family), key=lambda r: r["latency_ms"])
+        if not points:
+            continue
+        ax.errorbar([r["latency_ms"] for r in points], [r[f"test_{metric}"] for r in points],
+                    yerr=[r[f"test_{metric}_sd"] for r in points], fmt=marker, color=colour, label=label,
+                    capsize=3, markersize=6 if marker != "*" else 12)
+    ax.set_xlabel("measured latency [ms] (ONNX Runtime, this CPU)")
+    ax.set_ylabel(f"test {metric}")
+    ax.grid(alpha=0.3)
+    ax.legend(frameon=False, fontsize=8)
+    ax.set_title("Equal fine-tune for every network; error bars: spread over seeds", fontsize=9)
+    fig.tight_layout()
+    fig.savefig(out, dpi=130)
+    plt.close(fig)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("run_dir")
+    parser.add_argument("--steps", type=int, default=1000, help="long-term fine-tune steps, the same for all")
+    parser.add_argument("--seeds", type=int, default=3, help="seeds of the networks that decide the verdict")
+    parser.add_argument("--test-samples", type=int, default=1000)
+    parser.add_argument("--uniform", type=float, nargs="+", default=[0.9, 0.8, 0.7, 0.6, 0.5])
+    parser.add_argument("--keep", type=float, nargs="+", default=[0.9, 0.8, 0.7, 0.6, 0.5])
+    parser.add_argument("--intermediate", type=int, nargs="*", default=[9, 19, 29])
+    parser.add_argument("--repeats", type=int, default=100, help="timed ONNX Runtime calls per model and round")
+    parser.add_argument("--rounds", type=int, default=5)
+    parser.add_argument("--max-wait", type=float, default=1800.0, help="seconds to wait for a quiet machine")
+    parser.add_argument("--out", default="benchmarks/results/head-to-head", help="folder for networks and results")
+    args = parser.parse_args()
+    run_dir, work = Path(args.run_dir), Path(args.out)
+    work.mkdir(parents=True, exist_ok=True)
+    cfg, _, reference, _ = load_run_models(run_dir)
+    cfg = dataclasses.replace(cfg, data=dataclasses.replace(cfg.data, test_samples=args.test_samples))
+    task = create_task(cfg)
+    recipe = dataclasses.replace(cfg.netadapt.long_term, steps=args.steps)
+    table = create_oracle(cfg, "lut") if cfg.resource.table else None
+    metric = cfg.task.metric
+
+    rows, models = [], []
+    for c in candidates(run_dir, cfg, reference, args):
+        scores = []
+        for seed in range(c.seeds):
+            model = fine_tuned(work, c, seed, cfg, task, reference, recipe).eval()
+            scores.append(task.evaluate(model, "test"))
+        models.append(model)
+        keys = scores[0].keys()
+        row = {"name": c.name, "family": c.family, "knob": c.knob, "seeds": c.seeds,
+               "predicted_ms": table.resource(model) if table is not None else None}
+        for k in keys:
+            values = [s[k] for s in scores]
+            row[f"test_{k}"] = statistics.fmean(values)
+            row[f"test_{k}_sd"] = statistics.stdev(values) if len(values) > 1 else 0.0
+            row[f"test_{k}_seeds"] = values
+        rows.append(row)
+        print(f"{c.name:<44} test {metric} {row[f'test_{metric}']:.4f} +- {row[f'test_{metric}_sd']:.4f}")
+
+    waited = wait_until_quiet(max_wait=args.max_wait)
+    timer = LatencyOracle(tuple(cfg.input_size), threads=cfg.resource.threads, repeats=args.repeats,
+                          rounds=args.rounds)
+    for row, timing in zip(rows, timer.measure_many([copy.deepcopy(m).cpu() for m in models])):
+        row.update(latency_ms=timing.median_ms, latency_p10_ms=timing.p10_ms, latency_p90_ms=timing.p90_ms)
+
+    base = rows[0]
+    print(f"\n{'network':<44}{'measured ms':>12}{'table ms':>10}{'speedup':>9}{metric:>9}{'sd':>8}")
+    for r in rows:
+        predicted = f"{r['predicted_ms']:.2f}" if r["predicted_ms"] is not None else "-"
+        print(f"{r['name']:<44}{r['latency_ms']:>12.2f}{predicted:>10}{base['latency_ms'] / r['latency_ms']:>8.2f}x"
+              f"{r[f'test_{metric}']:>9.4f}{r[f'test_{metric}_sd']:>8.4f}")
+    result = verdict(rows, metric)
+    for line in result["lines"]:
+        print(line)
+    write_json_atomic(work / "head-to-head.json", {
+        "benchmark": "head_to_head", "run_dir": str(run_dir), "config": cfg.name, "steps": args.steps,
+        "test_samples": args.test_samples, "metric": metric, "waited_for_quiet_s": waited,
+        "date": time.strftime("%Y-%m-%d"), "rows": rows, "verdict": result})
+    plot(rows, metric, work / "head-to-head.png")
+
+
+if __name__ == "__main__":
+    main()
