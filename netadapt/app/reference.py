@@ -51,7 +51,10 @@ def train_reference(cfg: RunConfig, out_dir: str | Path, resume: bool = False, p
             _save_state(out_dir, model, cfg, state)
         if steps == 0:
             break
-    metrics = task.evaluate(model, "val", device=device)
+    if curve:  # its last row scored the final network already
+        metrics = {k[len("val_"):]: v for k, v in curve[-1].items() if k.startswith("val_")}
+    else:
+        metrics = task.evaluate(model, "val", device=device)
     summary = {"steps": steps, "seconds": round(seconds, 2),
                "images_per_s": round(result.images_per_s, 2) if result else None,
                "final_loss": result.final_loss if result else None, "val": metrics}
@@ -79,8 +82,8 @@ def _start_or_resume(cfg: RunConfig, out_dir: Path, model, resume: bool) -> tupl
     state_path = out_dir / "state.pt"
     if not resume:
         if state_path.exists():
-            raise ConfigError(f"{out_dir} holds an unfinished training ({state_path.name}); continue it with --resume "
-                           f"or choose another --out")
+            raise ConfigError(f"{out_dir} holds an unfinished training ({state_path.name}); continue it with "
+                              f"--resume or choose another --out")
         write_text_atomic(out_dir / "config.yaml", config_text)
         return None, []
     if not state_path.exists():
@@ -88,7 +91,7 @@ def _start_or_resume(cfg: RunConfig, out_dir: Path, model, resume: bool) -> tupl
     saved = (out_dir / "config.yaml").read_text() if (out_dir / "config.yaml").exists() else None
     if saved != config_text:
         raise ConfigError(f"{out_dir}: the config differs from the one this training started with "
-                       f"({out_dir / 'config.yaml'}); resume with that config or choose another --out")
+                          f"({out_dir / 'config.yaml'}); resume with that config or choose another --out")
     payload = load_checkpoint_into(model, state_path, cfg.model)
     raw = payload["extra"]["train_state"]
     state = TrainState(step=int(raw["step"]), optimizer=raw["optimizer"], scheduler=raw["scheduler"])
