@@ -1,7 +1,8 @@
 """The fine-tune loop shared by pretraining, NetAdapt's short-term and long-term fine-tunes.
 
-SGD with momentum and weight decay on the task's loss (the paper's settings: lr 0.01, momentum 0.9, weight
-decay 1e-4, batch 8), for a fixed number of mini-batches, seeded, on CPU or CUDA, with a progress bar.
+SGD with momentum and weight decay (the paper's settings: lr 0.01, momentum 0.9, weight decay 1e-4, batch 8) or
+AdamW, on the task's loss plus an optional distillation term, for a fixed number of mini-batches, seeded, on CPU
+or CUDA, with a progress bar; a fine-tune can stop at a step and continue from it exactly.
 """
 
 from __future__ import annotations
