@@ -176,12 +176,17 @@ def test_enumerated_grid_predicts_every_reachable_pruned_shape():
         assert oracle.predict_widths(random_widths(cfg, rng, 8, low=0.1)) > 0
 
 
-def test_lut_oracle_fast_path_matches_tracing_the_model():
-    cfg = tiny_config()
+def tiny_lut_oracle(cfg) -> LutOracle:
+    """A lut oracle over the tiny model's reachable signatures, with made-up times growing with the channels."""
     template = model_template(cfg)
     sigs = enumerate_signatures(template, reference_widths(cfg), granularity=8, grid_points=3)
     table = LatencyTable(meta(), [entry(s, 0.001 * s.in_channels * s.out_channels + 0.01) for s in sigs])
-    oracle = LutOracle(table, (64, 64), template)
+    return LutOracle(table, (64, 64), template)
+
+
+def test_lut_oracle_fast_path_matches_tracing_the_model():
+    cfg = tiny_config()
+    oracle = tiny_lut_oracle(cfg)
     model = create_model(cfg)
     assert oracle.predict_widths(reference_widths(cfg)) == pytest.approx(oracle.resource(model))
 
@@ -193,10 +198,7 @@ def test_the_pricer_prices_every_pruned_descendant_as_tracing_does_and_the_searc
     from netadapt.pruning.search import search_width
 
     cfg = tiny_config()
-    template = model_template(cfg)
-    sigs = enumerate_signatures(template, reference_widths(cfg), granularity=8, grid_points=3)
-    table = LatencyTable(meta(), [entry(s, 0.001 * s.in_channels * s.out_channels + 0.01) for s in sigs])
-    oracle = LutOracle(table, (64, 64), template)
+    oracle = tiny_lut_oracle(cfg)
     model = create_model(cfg)
     price = oracle.pricer_for(model)
     groups = channel_groups(model, torch.zeros(1, 3, 64, 64))
