@@ -1,8 +1,9 @@
-# FastDepth (Wofk et al., ICRA 2019) pruned with NetAdapt for this machine's CPU under ONNX Runtime:
-# MobileNet encoder, depthwise NNConv5 decoder, additive skips, 224x224, latency-table oracle, budget half the
-# initial latency, the paper's training settings (SGD, lr 0.01, momentum 0.9, weight decay 1e-4, batch 8).
-# Without model.checkpoint the run first trains the reference network on the synthetic scenes (pretrain).
-# Hours on a 2-core CPU; experiments/fastdepth-quick.yaml is the ten-minute version.
+# FastDepth (Wofk et al., ICRA 2019) pruned with NetAdapt for this machine's CPU under ONNX Runtime, on the
+# paper's schedule: MobileNet encoder, depthwise NNConv5 decoder, additive skips, 224x224, the shipped reference
+# network (experiments/references/fastdepth.pt, recipe beside it), the CPU latency-table oracle, budget half the
+# initial latency, reductions of 2.5% of it decaying by 0.96 per iteration, then a long-term fine-tune.
+# What makes it fit two hours on a 2-core CPU (docs/flagship.md): each iteration screens every proposal after
+# BatchNorm re-estimation and fine-tunes the best 3 for 20 steps, distilling from the parent network.
 name: fastdepth
 seed: 0
 device: auto
@@ -13,11 +14,12 @@ model:
   decoder: nnconv5
   depthwise: true
   skip: add
+  checkpoint: experiments/references/fastdepth.pt
 data:
   name: synthetic
-  train_samples: 4000
-  val_samples: 200
-  test_samples: 400
+  train_samples: 50000
+  val_samples: 100
+  test_samples: 1000
 task:
   name: depth
   metric: delta1
@@ -28,13 +30,6 @@ resource:
   device: cpu
   threads: 2
   budget: 0.5
-pretrain:
-  steps: 6000
-  batch_size: 8
-  lr: 0.01
-  momentum: 0.9
-  weight_decay: 0.0001
-  schedule: cosine
 netadapt:
   granularity: 8
   min_channels: 8
@@ -42,14 +37,23 @@ netadapt:
   decay: 0.96
   max_iterations: 60
   selection: accuracy
+  top_k: 3
+  bn_batches: 4
   short_term:
-    steps: 100
+    steps: 20
     batch_size: 8
-    lr: 0.001
+    optimizer: adamw
+    lr: 0.0001
+    weight_decay: 0.0001
     schedule: constant
+    distill: 1.0
   long_term:
-    steps: 3000
+    steps: 1500
     batch_size: 8
-    lr: 0.01
+    optimizer: adamw
+    lr: 0.0003
+    weight_decay: 0.0001
     schedule: cosine
+    warmup_steps: 100
+    distill: 1.0
   uniform_baseline: [0.9, 0.8, 0.7, 0.6]

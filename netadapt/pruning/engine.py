@@ -223,7 +223,8 @@ class NetAdapt:
             close()
 
     def _screen(self, parent: nn.Module, groups: list[ChannelGroup], proposals: list[Proposal]) -> dict:
-        """Score each proposal without fine-tuning, after BatchNorm re-estimation: proposal -> metric score."""
+        """Score each proposal without fine-tuning, after BatchNorm re-estimation: proposal -> (metric score,
+        seconds it took)."""
         from torch.utils.data import DataLoader
 
         loader = DataLoader(self.task.dataset("train"), batch_size=self.na.short_term.batch_size, shuffle=True,
@@ -235,10 +236,12 @@ class NetAdapt:
                 break
         scores = {}
         for p in proposals:
+            start = time.perf_counter()
             model = pruned_copy(parent, groups[p.group_index], p.width).to(self.device)
             reestimate_batchnorm(model, batches)
             metrics = self.task.evaluate(model, "val", device=self.device)
-            scores[p] = metrics[self.task.metric] if self.higher_is_better else -metrics[self.task.metric]
+            score = metrics[self.task.metric] if self.higher_is_better else -metrics[self.task.metric]
+            scores[p] = (score, time.perf_counter() - start)
         return scores
 
     # ----- the run ----------------------------------------------------------------------------------------------
@@ -344,10 +347,12 @@ class NetAdapt:
         done = {(r["group"], int(r["width"])): r for r in rows
                 if r["iteration"] == iteration and r["parent"] == parent}
         to_run = [p for p in proposals if (p.group, p.width) not in done]
+        screened: dict[Proposal, tuple[float, float]] = {}
         if self.na.top_k is not None and len(proposals) > self.na.top_k and to_run:
-            scores = self._screen(current, groups, proposals)
-            keep = set(sorted(proposals, key=lambda p: scores[p], reverse=True)[: self.na.top_k])
-            rows += [self._row(p, parent, "screened_out", scores[p], 0.0, {}) for p in to_run if p not in keep]
+            screened = self._screen(current, groups, proposals)
+            keep = set(sorted(proposals, key=lambda p: screened[p][0], reverse=True)[: self.na.top_k])
+            rows += [self._row(p, parent, "screened_out", screened[p][0], 0.0, {}, screen_seconds=screened[p][1])
+                     for p in to_run if p not in keep]
             rd.write_proposals(rows)
             to_run = [p for p in to_run if p in keep]
 
@@ -372,7 +377,8 @@ class NetAdapt:
                         save_checkpoint(best_path, outcome.model, self.cfg.model,
                                         extra={"parent": parent, "group": proposal.group, "width": proposal.width,
                                                "score": score, "metrics": outcome.metrics})
-                    rows.append(self._row(proposal, parent, "done", score, outcome.seconds, outcome.metrics))
+                    rows.append(self._row(proposal, parent, "done", score, outcome.seconds, outcome.metrics,
+                                          screen_seconds=screened.get(proposal, (0.0, 0.0))[1]))
                 rd.write_proposals(rows)
                 bar.update(1)
         finally:
@@ -406,10 +412,12 @@ class NetAdapt:
         return (float(extra["score"]), extra["group"], int(extra["width"]), index)
 
     @staticmethod
-    def _row(p: Proposal, parent: str, status: str, score, seconds: float, metrics: dict, error: str = "") -> dict:
+    def _row(p: Proposal, parent: str, status: str, score, seconds: float, metrics: dict, error: str = "",
+             screen_seconds: float = 0.0) -> dict:
+        """A proposals.csv row: `seconds` is the fine-tune and scoring, `screen_seconds` the screening."""
         row = {"iteration": p.iteration, "parent": parent, "group": p.group, "width": p.width,
                "resource": p.resource, "status": status, "score": score, "seconds": round(seconds, 2),
-               "error": error}
+               "error": error, "screen_seconds": round(screen_seconds, 2)}
         row.update({f"val_{k}": v for k, v in metrics.items()})
         return row
 
