@@ -1,30 +1,33 @@
-# FastDepth pruned with NetAdapt end to end in about ten minutes on a 2-core CPU: the same pipeline as
-# fastdepth.yaml, scaled down (128x128 synthetic scenes, short pretraining, short fine-tunes, MAC budget).
+# FastDepth pruned with NetAdapt end to end in a few minutes on a 2-core CPU: the flagship's pipeline
+# (experiments/fastdepth.yaml) on fewer, larger steps. The shipped reference network, 224x224, the CPU
+# latency-table oracle, budget 60% of the initial latency in steps of 10%, screening to the best 2 proposals,
+# 5-step distilled short-term fine-tunes, a 100-step long-term fine-tune.
 name: fastdepth-quick
 seed: 0
 device: auto
-input_size: [128, 128]
+input_size: [224, 224]
 model:
   name: fastdepth
   encoder: mobilenet
   decoder: nnconv5
   depthwise: true
   skip: add
+  checkpoint: experiments/references/fastdepth.pt
 data:
   name: synthetic
-  train_samples: 400
-  val_samples: 48
-  test_samples: 64
+  train_samples: 50000
+  val_samples: 32
+  test_samples: 100
 task:
   name: depth
   metric: delta1
 resource:
-  oracle: macs
+  oracle: lut
+  table: latency_tables/fastdepth-ort-cpu-2t.csv
+  backend: onnxruntime
+  device: cpu
+  threads: 2
   budget: 0.6
-pretrain:
-  steps: 900
-  batch_size: 8
-  lr: 0.01
 netadapt:
   granularity: 8
   min_channels: 8
@@ -32,13 +35,21 @@ netadapt:
   decay: 0.96
   max_iterations: 6
   selection: accuracy
+  top_k: 2
+  bn_batches: 2
   short_term:
-    steps: 10
+    steps: 5
     batch_size: 8
-    lr: 0.001
+    optimizer: adamw
+    lr: 0.0001
     schedule: constant
+    distill: 1.0
   long_term:
-    steps: 60
+    steps: 100
     batch_size: 8
-    lr: 0.005
+    optimizer: adamw
+    lr: 0.0003
+    schedule: cosine
+    warmup_steps: 10
+    distill: 1.0
   uniform_baseline: [0.9, 0.8, 0.7]

@@ -34,9 +34,24 @@ def test_profile_table(repo_root, capsys):
 
 def test_set_overrides_reach_the_model(repo_root, capsys):
     assert main(["profile", f"{repo_root}/experiments/fastdepth.yaml", "--json",
-                 "--set", "model.encoder=resnet18", "--set", "model.skip=none", "--oracle", "macs"]) == 0
+                 "--set", "model.encoder=resnet18", "--set", "model.skip=none", "--set", "model.checkpoint=null",
+                 "--oracle", "macs"]) == 0
     report = json.loads(capsys.readouterr().out)
     assert report["encoder"]["weights"] == pytest.approx(11.7e6, rel=0.01)
+
+
+def test_profile_of_a_checkpoint_profiles_its_pruned_widths(repo_root, tmp_path, capsys):
+    from netadapt import create_model, load_config
+    from netadapt.runs.checkpoint import save_checkpoint
+
+    cfg = load_config(f"{repo_root}/experiments/fastdepth-paper-pruned.yaml")
+    save_checkpoint(tmp_path / "final.pt", create_model(cfg), cfg.model)
+    assert main(["profile", f"{repo_root}/experiments/fastdepth.yaml", "--json", "--oracle", "macs",
+                 "--checkpoint", str(tmp_path / "final.pt")]) == 0
+    pruned = json.loads(capsys.readouterr().out)
+    assert main(["profile", f"{repo_root}/experiments/fastdepth-paper-pruned.yaml", "--json", "--oracle", "macs"]) == 0
+    assert pruned["total"] == json.loads(capsys.readouterr().out)["total"]
+    assert pruned["total"]["macs"] < 0.6 * 736_659_000
 
 
 WIDTHS = "[16, 56, 88, 120, 144, 256, 408, 376, 272, 288, 296, 328, 480, 512, 200, 256, 120, 64, 16]"

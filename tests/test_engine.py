@@ -140,8 +140,15 @@ class Kill(BaseException):
     """Stands for the process dying: not an Exception, so nothing in the engine catches it."""
 
 
-def test_resume_after_a_kill_reaches_the_same_widths(tmp_path, monkeypatch):
-    cfg = toy_config(max_iterations=3)
+# The flagship's settings on the toy: screening to the best proposal, a distilled AdamW short-term fine-tune.
+SCREENED_DISTILLED = {"top_k": 1, "bn_batches": 2,
+                      "short_term": {"steps": 2, "batch_size": 8, "optimizer": "adamw", "lr": 0.001, "distill": 1.0},
+                      "long_term": {"steps": 2, "batch_size": 8, "optimizer": "adamw", "lr": 0.001, "distill": 1.0}}
+
+
+@pytest.mark.parametrize("settings, kill_at", [({}, 4), (SCREENED_DISTILLED, 2)], ids=["plain", "screened+distilled"])
+def test_resume_after_a_kill_reaches_the_same_widths(tmp_path, monkeypatch, settings, kill_at):
+    cfg = toy_config(max_iterations=3, **settings)
     clean = engine(cfg).run(tmp_path / "clean")
 
     eng = engine(cfg)
@@ -150,7 +157,7 @@ def test_resume_after_a_kill_reaches_the_same_widths(tmp_path, monkeypatch):
 
     def dying(job, context):
         calls[0] += 1
-        if calls[0] == 4:  # in the second iteration, after one of its proposals finished
+        if calls[0] == kill_at:  # in the second iteration (after its screening, or after one proposal finished)
             raise Kill()
         return original(job, context)
 
@@ -165,6 +172,7 @@ def test_resume_after_a_kill_reaches_the_same_widths(tmp_path, monkeypatch):
     a = pd.read_csv(tmp_path / "clean" / "history.csv")
     b = pd.read_csv(tmp_path / "killed" / "history.csv")
     pd.testing.assert_frame_equal(a.drop(columns="seconds"), b.drop(columns="seconds"))
+    assert resumed.summary["test_after"] == clean.summary["test_after"]
 
 
 def test_an_existing_run_directory_is_refused_without_resume_or_force(tmp_path):
@@ -216,6 +224,28 @@ def test_screening_fine_tunes_only_the_top_k(tmp_path):
     engine(toy_config(max_iterations=1, initial_reduction=0.05, top_k=1)).run(tmp_path / "run")
     proposals = pd.read_csv(tmp_path / "run" / "proposals.csv")
     assert sorted(proposals["status"]) == ["done", "screened_out"]
+    # Every proposal was screened, and the time it took is on its row (engine overhead is what is left over).
+    assert (proposals["screen_seconds"] > 0).all()
+    assert (proposals.loc[proposals["status"] == "screened_out", "seconds"] == 0).all()
+
+
+def test_a_proposal_is_distilled_from_its_parent_network(tmp_path, monkeypatch):
+    from netadapt.pruning import proposal as proposal_module
+    from netadapt.pruning.engine import state_hash
+
+    teachers = []
+    original = proposal_module.finetune
+
+    def recording(model, task, cfg, **kwargs):
+        teachers.append((state_hash(kwargs["teacher"]), cfg.distill))
+        return original(model, task, cfg, **kwargs)
+
+    monkeypatch.setattr(proposal_module, "finetune", recording)
+    engine(toy_config(max_iterations=2, **SCREENED_DISTILLED)).run(tmp_path / "run")
+    proposals = pd.read_csv(tmp_path / "run" / "proposals.csv")
+    done = proposals[proposals["status"] == "done"]
+    assert [t for t, _ in teachers] == list(done["parent"]) and {d for _, d in teachers} == {1.0}
+    assert done["parent"].nunique() == 2  # the second iteration's teacher is the first one's kept network
 
 
 def test_restore_rebuilds_a_concatenated_group_with_each_producers_share():

@@ -193,3 +193,23 @@ def test_fresh_weights_follow_the_config_seed_not_the_callers_generator():
     torch.set_rng_state(state)
     create_model(cfg)  # and the caller's generator is left where it was
     assert torch.equal(torch.rand(3), expected)
+
+
+REFERENCE = "experiments/references/fastdepth.pt"
+REFERENCE_SHA256 = "50c39b679c9fd6753576cdbf42298476d215849d0a96fcc620482498485513cb"  # docs/training.md
+
+
+def test_the_shipped_reference_is_the_documented_file_and_every_fastdepth_experiment_starts_from_it():
+    import hashlib
+    from pathlib import Path
+
+    from netadapt import load_config
+
+    path = Path(__file__).parent.parent / REFERENCE
+    assert hashlib.sha256(path.read_bytes()).hexdigest() == REFERENCE_SHA256
+    assert path.stat().st_size <= 20 * 2**20
+    for name in ("fastdepth", "fastdepth-mid", "fastdepth-quick"):
+        cfg = load_config(path.parent.parent / f"{name}.yaml")
+        assert cfg.model.checkpoint == REFERENCE, name
+    net = create_model(load_config(path.parent.parent / "fastdepth.yaml"))  # loads: widths and keys fit
+    assert sum(p.numel() for p in net.parameters()) == pytest.approx(3.93e6, rel=0.01)

@@ -30,6 +30,10 @@ def _cmd_profile(args: argparse.Namespace) -> int:
     from netadapt.runs.config import load_config
 
     cfg = load_config(args.config, args.overrides)
+    if args.checkpoint:
+        from netadapt.app.reference import model_config_of_checkpoint
+
+        cfg = model_config_of_checkpoint(cfg, args.checkpoint)  # its widths: a pruned network profiles as it is
     report = profile_config(cfg, oracle=args.oracle)
     if args.json:
         print(json.dumps(report))
@@ -192,6 +196,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("config", help="experiment YAML file")
     _add_set(p)
     p.add_argument("--oracle", default=None, help="resource oracle to report (default: resource.oracle)")
+    p.add_argument("--checkpoint", default=None,
+                   help="profile this checkpoint's network (a run's final.pt: its pruned widths) instead")
     p.add_argument("--json", action="store_true", help="print one JSON object instead of a table")
     p.set_defaults(func=_cmd_profile)
 
