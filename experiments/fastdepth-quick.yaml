@@ -1,7 +1,8 @@
 # FastDepth pruned with NetAdapt end to end in a few minutes on a 2-core CPU: the flagship's pipeline
 # (experiments/fastdepth.yaml) on fewer, larger steps. The shipped reference network, 224x224, the CPU
-# latency-table oracle, budget 60% of the initial latency in steps of 10%, screening to the best 2 proposals,
-# 5-step distilled short-term fine-tunes, a 100-step long-term fine-tune.
+# latency-table oracle, budget 60% of the initial latency in steps of 8% (decaying by 0.96), screening to the
+# best 2 proposals, 5-step distilled short-term fine-tunes, a 200-step long-term fine-tune; the end-to-end timing
+# of reference and result takes 200 interleaved calls each, as this shared machine is noisy.
 name: fastdepth-quick
 seed: 0
 device: auto
@@ -28,12 +29,13 @@ resource:
   device: cpu
   threads: 2
   budget: 0.6
+  repeats: 200
 netadapt:
   granularity: 8
   min_channels: 8
-  initial_reduction: 0.1
+  initial_reduction: 0.08
   decay: 0.96
-  max_iterations: 6
+  max_iterations: 8
   selection: accuracy
   top_k: 2
   bn_batches: 2
@@ -45,11 +47,11 @@ netadapt:
     schedule: constant
     distill: 1.0
   long_term:
-    steps: 100
+    steps: 200
     batch_size: 8
     optimizer: adamw
     lr: 0.0003
     schedule: cosine
-    warmup_steps: 10
+    warmup_steps: 20
     distill: 1.0
   uniform_baseline: [0.9, 0.8, 0.7]
