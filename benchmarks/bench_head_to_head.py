@@ -12,11 +12,12 @@ sitting on a quiet machine:
 - the networks that decide the verdict, with `--seeds` seeds each: NetAdapt's final, and the uniform and global
   L2 networks whose table-predicted latency matches it.
 
-Every fine-tuned network is written to DIR/NAME-seedS.pt as it finishes, so a killed benchmark resumes where it
-stopped; timing happens once all are there. Writes a JSON of every row and one figure (test metric against
+Every fine-tuned network is written to WORK/NAME-seedS.pt (`--work`) as it finishes, the networks that decide
+the verdict first, so a killed benchmark resumes where it stopped; timing happens once all are there. Writes a JSON of every row and one figure (test metric against
 measured latency, the seeds' spread as error bars).
 
-    python benchmarks/bench_head_to_head.py runs/fastdepth --steps 1000 --out benchmarks/results/head-to-head
+    python benchmarks/bench_head_to_head.py runs/fastdepth --steps 1000 --work runs/head-to-head \
+        --out benchmarks/results/head-to-head
 """
 
 from __future__ import annotations
@@ -74,10 +75,6 @@ def candidates(run_dir: Path, cfg, reference, args) -> list[Candidate]:
     target = table.resource(final)
     out = [Candidate("reference", "reference", None, 1, reference),
            Candidate("NetAdapt final", "netadapt", float(last), args.seeds, final)]
-    for it in args.intermediate:
-        if it < last:
-            out.append(Candidate(f"NetAdapt iter {it}", "netadapt", float(it), 1,
-                                 netadapt_network(run_dir, reference, it, example)))
 
     def uniform(s):
         return uniformly_pruned(reference, example, s, na.granularity, na.min_channels)
@@ -85,14 +82,19 @@ def candidates(run_dir: Path, cfg, reference, args) -> list[Candidate]:
     def global_l2(k):
         return prune_to(reference, example, global_l2_widths(reference, example, k, na.granularity, na.min_channels))
 
-    for s in args.uniform:
-        out.append(Candidate(f"uniform x{s:.2f}", "uniform", s, 1, uniform(s)))
-    for k in args.keep:
-        out.append(Candidate(f"global L2 keep {k:.0%}", "global_l2", k, 1, global_l2(k)))
+    # The networks that decide the verdict first, so that a benchmark stopped early has them.
     s, model = largest_fitting(uniform, table.resource, target, 0.05, 1.0)
     out.append(Candidate(f"uniform x{s:.3f} (at NetAdapt's latency)", "uniform", s, args.seeds, model))
     k, model = largest_fitting(global_l2, table.resource, target, 0.05, 1.0)
     out.append(Candidate(f"global L2 keep {k:.1%} (at NetAdapt's latency)", "global_l2", k, args.seeds, model))
+    for it in args.intermediate:
+        if it < last:
+            out.append(Candidate(f"NetAdapt iter {it}", "netadapt", float(it), 1,
+                                 netadapt_network(run_dir, reference, it, example)))
+    for s in args.uniform:
+        out.append(Candidate(f"uniform x{s:.2f}", "uniform", s, 1, uniform(s)))
+    for k in args.keep:
+        out.append(Candidate(f"global L2 keep {k:.0%}", "global_l2", k, 1, global_l2(k)))
     paper = paper_widths(reference, example, cfg)
     if paper is not None:
         out.append(Candidate("published pruned shape", "published", None, 1, prune_to(reference, example, paper)))
@@ -173,10 +175,12 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=100, help="timed ONNX Runtime calls per model and round")
     parser.add_argument("--rounds", type=int, default=5)
     parser.add_argument("--max-wait", type=float, default=1800.0, help="seconds to wait for a quiet machine")
-    parser.add_argument("--out", default="benchmarks/results/head-to-head", help="folder for networks and results")
+    parser.add_argument("--work", default="runs/head-to-head", help="folder for the fine-tuned networks (resume)")
+    parser.add_argument("--out", default="benchmarks/results/head-to-head", help="folder for the JSON and figure")
     args = parser.parse_args()
-    run_dir, work = Path(args.run_dir), Path(args.out)
+    run_dir, work, out = Path(args.run_dir), Path(args.work), Path(args.out)
     work.mkdir(parents=True, exist_ok=True)
+    out.mkdir(parents=True, exist_ok=True)
     cfg, _, reference, _ = load_run_models(run_dir)
     cfg = dataclasses.replace(cfg, data=dataclasses.replace(cfg.data, test_samples=args.test_samples))
     task = create_task(cfg)
@@ -217,11 +221,11 @@ def main() -> None:
     result = verdict(rows, metric)
     for line in result["lines"]:
         print(line)
-    write_json_atomic(work / "head-to-head.json", {
+    write_json_atomic(out / "head-to-head.json", {
         "benchmark": "head_to_head", "run_dir": str(run_dir), "config": cfg.name, "steps": args.steps,
         "test_samples": args.test_samples, "metric": metric, "waited_for_quiet_s": waited,
         "date": time.strftime("%Y-%m-%d"), "rows": rows, "verdict": result})
-    plot(rows, metric, work / "head-to-head.png")
+    plot(rows, metric, out / "head-to-head.png")
 
 
 if __name__ == "__main__":

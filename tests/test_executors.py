@@ -310,12 +310,13 @@ class InterruptAfter:
 
 
 def test_an_interrupted_ray_run_resumes_to_the_same_widths(sequential_run, tmp_path):
-    clean, _ = sequential_run
+    clean, clean_dir = sequential_run
+    first = int((proposals(clean_dir)["iteration"] == 0).sum())
     cfg = load_config("experiments/fastdepth-quick.yaml", [*QUICK, "executor.name=ray"])
     torch.manual_seed(0)
     model = create_model(cfg)
     engine = NetAdapt(model, create_task(cfg), create_oracle(cfg), cfg, progress=False,
-                      executor=InterruptAfter(create_executor(cfg), n=9))  # in the second iteration
+                      executor=InterruptAfter(create_executor(cfg), n=first + 1))  # in the second iteration
     with pytest.raises(KeyboardInterrupt):
         engine.run(tmp_path / "ray")
     assert len(pd.read_csv(tmp_path / "ray" / "history.csv")) == 1
