@@ -227,6 +227,11 @@ def test_screening_fine_tunes_only_the_top_k(tmp_path):
     # Every proposal was screened, and the time it took is on its row (engine overhead is what is left over).
     assert (proposals["screen_seconds"] > 0).all()
     assert (proposals.loc[proposals["status"] == "screened_out", "seconds"] == 0).all()
+    # The fine-tuned one was the screening's best, and its screening score stays beside its fine-tuned one.
+    kept = proposals[proposals["status"] == "done"].iloc[0]
+    assert kept["screen_score"] >= proposals.loc[proposals["status"] == "screened_out", "screen_score"].max()
+    out = proposals[proposals["status"] == "screened_out"]
+    assert (out["screen_score"] == out["score"]).all()
 
 
 def test_a_proposal_is_distilled_from_its_parent_network(tmp_path, monkeypatch):

@@ -351,7 +351,7 @@ class NetAdapt:
         if self.na.top_k is not None and len(proposals) > self.na.top_k and to_run:
             screened = self._screen(current, groups, proposals)
             keep = set(sorted(proposals, key=lambda p: screened[p][0], reverse=True)[: self.na.top_k])
-            rows += [self._row(p, parent, "screened_out", screened[p][0], 0.0, {}, screen_seconds=screened[p][1])
+            rows += [self._row(p, parent, "screened_out", screened[p][0], 0.0, {}, screening=screened[p])
                      for p in to_run if p not in keep]
             rd.write_proposals(rows)
             to_run = [p for p in to_run if p in keep]
@@ -378,7 +378,7 @@ class NetAdapt:
                                         extra={"parent": parent, "group": proposal.group, "width": proposal.width,
                                                "score": score, "metrics": outcome.metrics})
                     rows.append(self._row(proposal, parent, "done", score, outcome.seconds, outcome.metrics,
-                                          screen_seconds=screened.get(proposal, (0.0, 0.0))[1]))
+                                          screening=screened.get(proposal)))
                 rd.write_proposals(rows)
                 bar.update(1)
         finally:
@@ -413,11 +413,13 @@ class NetAdapt:
 
     @staticmethod
     def _row(p: Proposal, parent: str, status: str, score, seconds: float, metrics: dict, error: str = "",
-             screen_seconds: float = 0.0) -> dict:
-        """A proposals.csv row: `seconds` is the fine-tune and scoring, `screen_seconds` the screening."""
+             screening: tuple[float, float] | None = None) -> dict:
+        """A proposals.csv row: `seconds` is the fine-tune and scoring; `screen_score` and `screen_seconds` the
+        screening's score and time (empty and 0 for a proposal that was not screened)."""
+        screen_score, screen_seconds = screening if screening is not None else (None, 0.0)
         row = {"iteration": p.iteration, "parent": parent, "group": p.group, "width": p.width,
                "resource": p.resource, "status": status, "score": score, "seconds": round(seconds, 2),
-               "error": error, "screen_seconds": round(screen_seconds, 2)}
+               "error": error, "screen_score": screen_score, "screen_seconds": round(screen_seconds, 2)}
         row.update({f"val_{k}": v for k, v in metrics.items()})
         return row
 
