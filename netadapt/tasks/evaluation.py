@@ -1,5 +1,5 @@
 """What every task's `evaluate` shares: the split's batches, in order, with the model in eval mode (and its weights
-in channels-last memory order, about 1.4x faster convolutions on a CPU) meanwhile."""
+in channels-last memory order, faster convolutions on a CPU) meanwhile."""
 
 from __future__ import annotations
 
