@@ -106,13 +106,17 @@ def fine_tuned(work: Path, c: Candidate, seed: int, cfg, task, reference, recipe
     model = copy.deepcopy(c.start)
     if c.family == "reference":
         return model
-    path = work / f"{c.name.replace(' ', '_').replace('%', 'pct')}-seed{seed}.pt"
+    path = work / f"{c.name.replace(' ', '_').replace('%', 'pct')}-steps{recipe.steps}-seed{seed}.pt"
     if path.is_file():
-        model.load_state_dict(read_checkpoint(path)["state_dict"])
+        payload = read_checkpoint(path)
+        if payload["extra"].get("steps") != recipe.steps:
+            raise SystemExit(f"{path}: fine-tuned for {payload['extra'].get('steps')} steps, not {recipe.steps}; "
+                             "delete it or use another --work folder")
+        model.load_state_dict(payload["state_dict"])
         return model
     finetune(model, task, recipe, seed=cfg.seed + 1 + 1000 * seed, progress=True, desc=f"{c.name[:24]} s{seed}",
              teacher=reference)
-    save_checkpoint(path, model, cfg.model, extra={"candidate": c.name, "seed": seed})
+    save_checkpoint(path, model, cfg.model, extra={"candidate": c.name, "seed": seed, "steps": recipe.steps})
     return model
 
 
@@ -175,6 +179,9 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=100, help="timed ONNX Runtime calls per model and round")
     parser.add_argument("--rounds", type=int, default=5)
     parser.add_argument("--max-wait", type=float, default=1800.0, help="seconds to wait for a quiet machine")
+    parser.add_argument("--deciding-only", action="store_true",
+                        help="only the reference and the networks that decide the verdict (no curves): "
+                             "writes head-to-head-deciding.json")
     parser.add_argument("--work", default="runs/head-to-head", help="folder for the fine-tuned networks (resume)")
     parser.add_argument("--out", default="benchmarks/results/head-to-head", help="folder for the JSON and figure")
     args = parser.parse_args()
@@ -189,7 +196,11 @@ def main() -> None:
     metric = cfg.task.metric
 
     rows, models = [], []
-    for c in candidates(run_dir, cfg, reference, args):
+    todo = candidates(run_dir, cfg, reference, args)
+    if args.deciding_only:
+        todo = [c for c in todo if c.family == "reference" or c.name == "NetAdapt final"
+                or c.name.endswith("(at NetAdapt's latency)")]
+    for c in todo:
         scores = []
         for seed in range(c.seeds):
             model = fine_tuned(work, c, seed, cfg, task, reference, recipe).eval()
@@ -221,11 +232,12 @@ def main() -> None:
     result = verdict(rows, metric)
     for line in result["lines"]:
         print(line)
-    write_json_atomic(out / "head-to-head.json", {
+    name = "head-to-head-deciding" if args.deciding_only else "head-to-head"
+    write_json_atomic(out / f"{name}.json", {
         "benchmark": "head_to_head", "run_dir": str(run_dir), "config": cfg.name, "steps": args.steps,
         "test_samples": args.test_samples, "metric": metric, "waited_for_quiet_s": waited,
-        "date": time.strftime("%Y-%m-%d"), "rows": rows, "verdict": result})
-    plot(rows, metric, out / "head-to-head.png")
+        "date": time.strftime("%Y-%m-%d"), "deciding_only": args.deciding_only, "rows": rows, "verdict": result})
+    plot(rows, metric, out / f"{name}.png")
 
 
 if __name__ == "__main__":
