@@ -12,9 +12,10 @@ sitting on a quiet machine:
 - the networks that decide the verdict, with `--seeds` seeds each: NetAdapt's final, and the uniform and global
   L2 networks whose table-predicted latency matches it.
 
-Every fine-tuned network is written to WORK/NAME-seedS.pt (`--work`) as it finishes, the networks that decide
-the verdict first, so a killed benchmark resumes where it stopped; timing happens once all are there. Writes a JSON of every row and one figure (test metric against
-measured latency, the seeds' spread as error bars).
+Every fine-tuned network is written to WORK/NAME-stepsN-seedS.pt (`--work`) as it finishes, the networks that
+decide the verdict first, so a killed benchmark resumes where it stopped; timing happens once all are there.
+Writes a JSON of every row and one figure (test metric against measured latency, the seeds' spread as error
+bars). `--deciding-only` reports the reference and the verdict's networks alone, from what is there.
 
     python benchmarks/bench_head_to_head.py runs/fastdepth --steps 1000 --work runs/head-to-head \
         --out benchmarks/results/head-to-head

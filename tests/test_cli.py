@@ -54,6 +54,30 @@ def test_profile_of_a_checkpoint_profiles_its_pruned_widths(repo_root, tmp_path,
     assert pruned["total"]["macs"] < 0.6 * 736_659_000
 
 
+def test_profile_names_the_target_a_table_prices(repo_root, capsys):
+    assert main(["profile", f"{repo_root}/experiments/fastdepth-tx2.yaml", "--json"]) == 0
+    report = json.loads(capsys.readouterr().out)
+    assert report["target"] == "tx2-gpu: tvm (estimated)"
+    assert report["resource"] == {"lut": pytest.approx(8.9275, abs=1e-4), "unit": "ms"}
+    assert main(["profile", f"{repo_root}/experiments/fastdepth-tx2.yaml"]) == 0
+    assert "resource (lut, target tx2-gpu: tvm (estimated)): 8.928 ms" in capsys.readouterr().out
+
+
+def test_profile_answers_with_weights_and_macs_where_the_table_cannot_price(repo_root, capsys):
+    argv = ["profile", f"{repo_root}/experiments/fastdepth-quick.yaml", "--set", "model.checkpoint=null",
+            "--set", "input_size=[128, 128]"]
+    assert main(argv) == 2
+    captured = capsys.readouterr()
+    assert "total    weights    3.933 M   MACs" in captured.out
+    assert "resource (lut): not priced (the reason is printed below)" in captured.out
+    assert captured.err.count("\n") == 1 and "table built for input_size=[224, 224]" in captured.err
+    assert "rebuild it with netadapt build-lut CONFIG on the target" in captured.err
+    assert main(argv + ["--json"]) == 2
+    report = json.loads(capsys.readouterr().out)
+    assert report["total"]["weights"] == 3933088 and report["resource"]["lut"] is None
+    assert "input_size" in report["resource"]["error"]
+
+
 WIDTHS = "[16, 56, 88, 120, 144, 256, 408, 376, 272, 288, 296, 328, 480, 512, 200, 256, 120, 64, 16]"
 
 

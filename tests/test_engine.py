@@ -1,5 +1,6 @@
 """The NetAdapt loop: schedule, width search, selection, budgets, failures, resume, the run directory."""
 
+import dataclasses
 import json
 import math
 
@@ -280,3 +281,32 @@ def test_accuracy_per_resource_selection_runs_and_keeps_the_best_score(tmp_path)
     for it, row in history.iterrows():
         best = proposals[proposals["iteration"] == it].sort_values("score").iloc[-1]
         assert (row["group"], row["width"]) == (best["group"], best["width"])
+
+
+def test_the_engine_prunes_for_a_tx2_table_and_the_summary_names_it(tmp_path):
+    """A table describes its target: an estimated TX2 GPU table prices a model without widths (by channel group)
+    from this machine, whose resource.threads and backend it does not have to match."""
+    from netadapt.latency.build_lut import enumerate_signatures
+    from netadapt.latency.onnx_graph import trace_signatures
+    from netadapt.latency.roofline import TX2_GPU
+    from netadapt.latency.shapes import space_template
+    from netadapt.latency.table import LatencyTable, TableEntry, TableMeta
+    from netadapt.oracles.lut import LutOracle
+    from netadapt.pruning.shapes import group_space
+
+    torch.manual_seed(0)
+    model = TinyEncoderDecoder()
+    space = group_space(model, EXAMPLE)
+    sigs = enumerate_signatures(space_template(space, (16, 16)), space.widths, granularity=4, grid_points=4)
+    meta = TableMeta(name="tx2-toy", backend="tvm (estimated)", backend_version="n/a", device="tx2-gpu", threads=0,
+                     input_size=(16, 16), granularity=4, method="estimated")
+    table = LatencyTable(meta, [TableEntry(s, t, t, t, 0) for s in sigs for t in [TX2_GPU.layer_ms(s)]])
+    oracle = LutOracle(table, (16, 16))
+    cfg = toy_config(initial_reduction=0.04, max_iterations=6)
+    cfg = dataclasses.replace(cfg, resource=dataclasses.replace(cfg.resource, budget=0.9))  # kernel overheads
+    NetAdapt(model, ToyTask(), oracle, cfg, progress=False, example_inputs=EXAMPLE).run(tmp_path / "run")
+    summary = json.loads((tmp_path / "run" / "summary.json").read_text())
+    assert summary["target"] == "tx2-gpu: tvm (estimated)" and summary["unit"] == "ms"
+    assert summary["resource_before"] == pytest.approx(table.predict(trace_signatures(TinyEncoderDecoder(), (16, 16))))
+    assert summary["resource_after"] <= summary["budget"] < summary["resource_before"]
+    assert summary["latency_measured_on"] == "this machine: cpu, onnxruntime, 2 threads, measured"

@@ -16,7 +16,8 @@ from netadapt.latency.build_lut import (
     random_widths,
     reference_widths,
 )
-from netadapt.latency.signatures import LayerSignature, trace_signatures
+from netadapt.latency.onnx_graph import trace_signatures
+from netadapt.latency.signatures import LayerSignature
 from netadapt.latency.table import Calibration, LatencyTable, TableEntry, TableMeta
 from netadapt.oracles.lut import LutOracle
 from netadapt.runs.config import config_from_dict
@@ -128,13 +129,35 @@ def test_missing_table_file_is_an_error_with_the_build_command(tmp_path):
         LatencyTable.read(tmp_path / "nope.csv")
 
 
-def test_lut_oracle_refuses_a_table_built_for_another_thread_count(tmp_path):
-    LatencyTable(meta(threads=4), [entry(dw(16), 1.0)]).write(tmp_path / "t.csv")
+@pytest.mark.parametrize("target", [{"threads": 4}, {"device": "tx2-gpu", "backend": "tvm (estimated)",
+                                                 "threads": 0, "method": "estimated"}])
+def test_lut_oracle_prices_for_the_table_target_not_this_machine(tmp_path, target):
+    LatencyTable(meta(**target), [entry(dw(16), 1.0)]).write(tmp_path / "t.csv")
     from netadapt.oracles import create_oracle
 
-    cfg = tiny_config(oracle="lut", table=str(tmp_path / "t.csv"), threads=2)
-    with pytest.raises(ConfigError, match="threads=4.*resource.threads is 2"):
+    oracle = create_oracle(tiny_config(oracle="lut", table=str(tmp_path / "t.csv"), threads=2))
+    assert oracle.target == meta(**target).target()  # the table's device, not resource.threads=2 of this machine
+    assert oracle.target.startswith(target.get("device", "cpu"))
+
+
+def test_table_target_names_device_runtime_and_method():
+    assert meta(threads=4).target() == "cpu: onnxruntime 1.0, 4 threads, measured"
+    estimated = meta(device="tx2-gpu", backend="tvm (estimated)", backend_version="n/a", threads=0,
+                     method="estimated")
+    assert estimated.target() == "tx2-gpu: tvm (estimated)"
+
+
+def test_lut_oracle_refuses_a_table_built_for_another_input_size(tmp_path):
+    LatencyTable(meta(input_size=(128, 128)), [entry(dw(16), 1.0)]).write(tmp_path / "t.csv")
+    from netadapt.oracles import create_oracle
+
+    cfg = tiny_config(oracle="lut", table=str(tmp_path / "t.csv"))
+    with pytest.raises(ConfigError) as err:
         create_oracle(cfg)
+    assert str(err.value) == (
+        f"{tmp_path / 't.csv'}: table built for input_size=[128, 128] on cpu: onnxruntime 1.0, 2 threads, measured, "
+        f"but input_size is [64, 64]; a table prices only the input size it was built for: rebuild it with "
+        f"netadapt build-lut CONFIG on the target (or set input_size=[128, 128])")
 
 
 def test_widths_template_gives_the_signatures_of_the_rebuilt_model():

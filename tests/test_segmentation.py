@@ -5,7 +5,7 @@ import torch
 
 from netadapt import create_model
 from netadapt.errors import ConfigError, ModelError
-from netadapt.latency.signatures import trace_signatures
+from netadapt.latency.onnx_graph import trace_signatures
 from netadapt.runs.config import config_from_dict, load_config
 from netadapt.tasks import create_task
 from netadapt.tasks.segmentation import confusion_matrix, segmentation_metrics

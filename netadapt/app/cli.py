@@ -7,6 +7,7 @@ how to resume. `netadapt run` holds its run directory's lock (run.lock) while it
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import shlex
 import sys
@@ -26,7 +27,7 @@ def _add_set(parser: argparse.ArgumentParser) -> None:
 
 
 def _cmd_profile(args: argparse.Namespace) -> int:
-    from netadapt.app.profile import format_profile, profile_config
+    from netadapt.app.profile import format_profile, profile_config, profile_error
     from netadapt.runs.config import load_config
 
     cfg = load_config(args.config, args.overrides)
@@ -39,6 +40,9 @@ def _cmd_profile(args: argparse.Namespace) -> int:
         print(json.dumps(report))
     else:
         print(format_profile(report, title=f"{args.config}  ({cfg.model.name}, input {list(cfg.input_size)})"))
+    if profile_error(report) is not None:  # weights and MACs printed; the resource could not be priced
+        print(f"netadapt: error: {profile_error(report)}", file=sys.stderr)
+        return NetadaptError.exit_code
     return 0
 
 
@@ -71,6 +75,22 @@ def _cmd_eval(args: argparse.Namespace) -> int:
     return 0
 
 
+def _shape_space(cfg):
+    """The pruned shapes a table for `cfg` covers: by model.widths where the config rebuilds them, else by the
+    model's channel groups (any model the engine can prune)."""
+    import torch
+
+    from netadapt.latency.shapes import config_space
+    from netadapt.pruning.shapes import group_space
+    from netadapt.runs.checkpoint import create_model
+
+    space = config_space(cfg)
+    if space is not None:
+        return space
+    model = create_model(dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, checkpoint=None)))
+    return group_space(model, torch.zeros(1, 3, *cfg.input_size))
+
+
 def _cmd_build_lut(args: argparse.Namespace) -> int:
     from netadapt.latency.build_lut import BuildOptions, build_table, import_measurements, write_bundle
     from netadapt.runs.config import load_config
@@ -78,15 +98,16 @@ def _cmd_build_lut(args: argparse.Namespace) -> int:
     cfg = load_config(args.config, args.overrides)
     opts = BuildOptions.from_config(cfg, backend=args.backend, device=args.device, threads=args.threads)
     log = (lambda msg: None) if args.json else (lambda msg: print(msg, file=sys.stderr, flush=True))
+    space = _shape_space(cfg)
     if args.bundle:
-        folder = write_bundle(cfg, opts, args.bundle)
+        folder = write_bundle(cfg, opts, args.bundle, space)
         print(f"wrote bundle {folder}: run 'python3 measure.py --threads {opts.threads}' there, then "
               f"'netadapt build-lut {args.config} --import measured.csv'")
         return 0
     if args.import_csv:
-        table, report = import_measurements(cfg, args.import_csv, args.out, opts)
+        table, report = import_measurements(cfg, args.import_csv, args.out, opts, space)
     else:
-        table, report = build_table(cfg, opts, args.out, progress=log)
+        table, report = build_table(cfg, opts, args.out, progress=log, space=space)
     log(f"table {report.table_path}: {report.signatures} signatures ({report.measured} measured, "
         f"{report.reused} reused), calibrated on {report.networks} networks "
         f"(fit MAPE {report.calibration.fit_mape or 0:.1%}) in {report.seconds:.0f} s")
@@ -100,7 +121,7 @@ def _cmd_build_lut(args: argparse.Namespace) -> int:
     from netadapt.io import write_json_atomic
     from netadapt.latency.fidelity import format_fidelity, plot_fidelity, result_to_json, validate_table
 
-    result = validate_table(cfg, table, args.validate, opts, progress=log)
+    result = validate_table(cfg, table, args.validate, opts, progress=log, space=space)
     stem = Path(report.table_path).with_suffix("")
     plot_fidelity(result, f"{stem}-fidelity.png", title=f"{cfg.name}: {opts.backend}, {opts.threads} threads")
     write_json_atomic(f"{stem}-fidelity.json", result_to_json(result))

@@ -93,7 +93,9 @@ def plot_trajectory(run_dir: str | Path, out: str | Path | None = None) -> Path:
     ax.set_xlabel(f"{summary['unit']} ({summary['oracle']} oracle)")
     ax.set_ylabel(f"{metric} (val split)")
     ax.invert_xaxis()
-    ax.set_title("NetAdapt trajectory")
+    target = summary.get("target")
+    ax.set_title(f"NetAdapt trajectory, target {target}" if target else "NetAdapt trajectory",
+                 fontsize=10 if target else None)
     ax.legend(frameon=False, fontsize=8)
     return _save(fig, Path(out) if out else run_dir / "trajectory.png")
 

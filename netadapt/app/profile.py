@@ -5,19 +5,33 @@ from __future__ import annotations
 from typing import Any
 
 from netadapt.complexity import count_complexity
-from netadapt.oracles import create_oracle
+from netadapt.errors import NetadaptError
+from netadapt.oracles import create_oracle, oracle_target
 from netadapt.runs.checkpoint import create_model
 
-__all__ = ["profile_config", "format_profile"]
+__all__ = ["profile_config", "profile_error", "format_profile"]
 
 
 def profile_config(cfg: Any, oracle: str | None = None) -> dict:
     """The JSON object of DESIGN.md: total, encoder, decoder, layers, and resource from the chosen oracle."""
     model = create_model(cfg)
     report = count_complexity(model, tuple(cfg.input_size)).to_json()
-    chosen = create_oracle(cfg, oracle)
-    report["resource"] = {chosen.name: chosen.resource(model), "unit": chosen.unit}
+    name = oracle or cfg.resource.oracle
+    try:
+        chosen = create_oracle(cfg, name)
+        report["resource"] = {chosen.name: chosen.resource(model), "unit": chosen.unit}
+    except NetadaptError as err:  # weights and MACs stand; the oracle says what it lacks and how to fix it
+        report["resource"] = {name: None, "unit": None, "error": str(err)}
+        return report
+    target = oracle_target(chosen)
+    if target is not None:
+        report["target"] = target
     return report
+
+
+def profile_error(report: dict) -> str | None:
+    """Why the chosen oracle could not price the model (one line naming the fix), or None when it did."""
+    return report["resource"].get("error")
 
 
 def _si(value: float) -> str:
@@ -44,6 +58,10 @@ def format_profile(report: dict, title: str = "") -> str:
         if part in report:
             lines.append(f"{part:<8} weights {_si(report[part]['weights']):>10}   MACs {_si(report[part]['macs']):>10}")
     resource = report["resource"]
-    name = next(k for k in resource if k != "unit")
-    lines.append(f"resource ({name}): {_si(resource[name])} {resource['unit']}")
+    name = next(k for k in resource if k not in ("unit", "error"))
+    if resource.get("error"):
+        lines.append(f"resource ({name}): not priced (the reason is printed below)")
+        return "\n".join(lines)
+    target = f", target {report['target']}" if report.get("target") else ""
+    lines.append(f"resource ({name}{target}): {_si(resource[name])} {resource['unit']}")
     return "\n".join(lines)

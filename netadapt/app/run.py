@@ -34,14 +34,16 @@ def format_summary(summary: dict, out_dir: str | Path) -> str:
     """The one-screen summary printed at the end of a run."""
     unit = summary["unit"]
     before, after = summary["resource_before"], summary["resource_after"]
+    target = f", target {summary['target']}" if summary.get("target") else ""
     lines = [
-        f"NetAdapt finished after {summary['iterations']} iterations ({summary['oracle']} oracle)",
+        f"NetAdapt finished after {summary['iterations']} iterations ({summary['oracle']} oracle{target})",
         f"  resource   {_fmt(before, unit):>16} -> {_fmt(after, unit):>16}   ({before / max(after, 1e-12):.2f}x, "
         f"budget {_fmt(summary['budget'], unit)})",
     ]
     if summary.get("latency_before_ms") is not None:
         lb, la = summary["latency_before_ms"], summary["latency_after_ms"]
-        lines.append(f"  latency    {lb:>13.2f} ms -> {la:>13.2f} ms   ({lb / la:.2f}x, measured end to end)")
+        where = summary.get("latency_measured_on") or "this machine"
+        lines.append(f"  latency    {lb:>13.2f} ms -> {la:>13.2f} ms   ({lb / la:.2f}x, measured end to end, {where})")
     lines.append("  test split metrics (before -> after):")
     for key, value in summary["test_before"].items():
         lines.append(f"    {key:<8} {value:>8.4f} -> {summary['test_after'][key]:>8.4f}")

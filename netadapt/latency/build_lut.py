@@ -25,9 +25,11 @@ import numpy as np
 
 from netadapt.errors import ConfigError
 from netadapt.io import write_json_atomic
-from netadapt.latency.signatures import SIGNATURE_FIELDS, LayerSignature, WidthsTemplate, widths_template
+from netadapt.latency.shapes import ShapeSpace, WidthsTemplate, config_space, space_template
+from netadapt.latency.signatures import SIGNATURE_FIELDS, LayerSignature
 from netadapt.latency.table import (
     KINDS,
+    MEMORY_KINDS,
     Calibration,
     LatencyTable,
     TableEntry,
@@ -36,7 +38,6 @@ from netadapt.latency.table import (
     signature_kind,
     table_paths,
 )
-from netadapt.plugins.models import build_model, get_model_spec
 
 __all__ = ["build_lut", "BuildOptions", "BuildReport", "model_template", "reference_widths", "couple_widths",
            "random_widths", "axis_points", "enumerate_signatures", "fit_calibration", "build_table", "write_bundle",
@@ -87,47 +88,47 @@ class BuildReport:
 
 
 # ---- the model's widths ------------------------------------------------------------------------------------
-def reference_widths(cfg: Any) -> tuple[int, ...] | None:
+def _space(cfg: Any, space: ShapeSpace | None) -> ShapeSpace:
+    """`space`, or the config's own (a model whose builder takes widths); an error naming the fix otherwise."""
+    found = space if space is not None else config_space(cfg)
+    if found is None:
+        raise ConfigError(f"model: {cfg.model.name} ({_options_text(cfg)}) cannot be rebuilt from model.widths; "
+                          f"pass its channel groups as the shape space (netadapt build-lut does: "
+                          f"netadapt.pruning.shapes.group_space(model, example))")
+    return found
+
+
+def reference_widths(cfg: Any, space: ShapeSpace | None = None) -> tuple[int, ...] | None:
     """The configured model's widths (the starting point pruning shrinks from), or None if it has none."""
-    model_cfg = dataclasses.replace(cfg.model, checkpoint=None)
-    model = build_model(dataclasses.replace(cfg, model=model_cfg))
-    return tuple(model.widths) if hasattr(model, "widths") else None
+    found = space if space is not None else config_space(cfg)
+    return found.widths if found is not None else None
 
 
-def couple_widths(cfg: Any) -> Callable[[list[int]], list[int]]:
+def couple_widths(cfg: Any, space: ShapeSpace | None = None) -> Callable[[list[int]], list[int]]:
     """A function making a widths list valid for the model (e.g. equal widths across FastDepth's skip-adds)."""
-    spec = get_model_spec(cfg.model.name)
-    return spec.couple(cfg.model.options) if spec.couple is not None else (lambda widths: list(widths))
+    return _space(cfg, space).couple
 
 
-def _builder(cfg: Any) -> Callable[[tuple[int, ...]], Any]:
-    def build(widths: tuple[int, ...]):
-        model_cfg = dataclasses.replace(cfg.model, widths=tuple(widths), checkpoint=None)
-        return build_model(dataclasses.replace(cfg, model=model_cfg))
-
-    return build
+def _builder(cfg: Any, space: ShapeSpace | None = None) -> Callable[[tuple[int, ...]], Any]:
+    return _space(cfg, space).build
 
 
-def model_template(cfg: Any) -> WidthsTemplate | None:
-    """The configured model's signatures tied to its widths (traced once), or None for a model without widths."""
-    if cfg.model.factory is not None:
-        return None
-    widths = reference_widths(cfg)
-    if widths is None:
-        return None
-    return widths_template(_builder(cfg), widths, tuple(cfg.input_size), couple_widths(cfg))
+def model_template(cfg: Any, space: ShapeSpace | None = None) -> WidthsTemplate | None:
+    """The configured model's signatures tied to its widths, or None for a model without a shape space."""
+    found = space if space is not None else config_space(cfg)
+    return space_template(found, tuple(cfg.input_size)) if found is not None else None
 
 
 def random_widths(cfg: Any, rng: np.random.Generator, granularity: int = 8,
-                  low: float = 0.25) -> tuple[int, ...]:
+                  low: float = 0.25, space: ShapeSpace | None = None) -> tuple[int, ...]:
     """A random pruned shape: a global keep ratio in [low, 1] jittered per width, on the granularity grid."""
-    reference = reference_widths(cfg)
+    found = _space(cfg, space)
     level = rng.uniform(low, 1.0)
     out = []
-    for w in reference:
+    for w in found.widths:
         keep = min(1.0, level * rng.uniform(0.7, 1.3))
         out.append(int(min(w, max(granularity, granularity * round(w * keep / granularity)))))
-    return tuple(couple_widths(cfg)(out))
+    return tuple(found.couple(out))
 
 
 # ---- which signatures ---------------------------------------------------------------------------------------
@@ -160,7 +161,7 @@ def enumerate_signatures(template: WidthsTemplate, widths: tuple[int, ...], gran
     families: dict[tuple, dict[str, Any]] = {}
     for sig, (si, so) in zip(template.signatures, template.slots):
         fam = families.setdefault(sig.family(), {"sig": sig, "in": set(), "out": set()})
-        line = sig.op in ("resize", "add") or sig.depthwise
+        line = sig.is_line
         # a dense line (every multiple) where cost is cheap to measure; a coarse grid for in x out convs
         points = 100000 if line else grid_points
         cin = axis_points(widths[si], granularity, points, align) if si >= 0 else [sig.in_channels]
@@ -173,7 +174,7 @@ def enumerate_signatures(template: WidthsTemplate, widths: tuple[int, ...], gran
     out = []
     for fam in families.values():
         sig = fam["sig"]
-        if sig.op in ("resize", "add") or sig.depthwise:
+        if sig.is_line:
             for c in sorted(fam["in"]):
                 groups = c if sig.depthwise else sig.groups
                 out.append(dataclasses.replace(sig, in_channels=c, out_channels=c, groups=groups))
@@ -215,13 +216,14 @@ def _input_shapes(sig: LayerSignature) -> list[tuple[int, ...]]:
     shape = (sig.batch, sig.in_channels, sig.height, sig.width)
     if sig.op == "concat":
         return [shape, (sig.batch, sig.out_channels, sig.height, sig.width)]
-    return [shape, shape] if sig.op == "add" else [shape]
+    two = sig.op == "add" or (sig.op == "mul" and sig.fused != "bcast")
+    return [shape, shape] if two else [shape]
 
 
-def measure_networks(cfg: Any, widths_list: list[tuple[int, ...]], opts: BuildOptions, chunk: int = 12
-                     ) -> list[float]:
+def measure_networks(cfg: Any, widths_list: list[tuple[int, ...]], opts: BuildOptions, chunk: int = 12,
+                     space: ShapeSpace | None = None) -> list[float]:
     """Median end-to-end latency (ms) of the configured model at each widths, timed interleaved in chunks."""
-    build = _builder(cfg)
+    build = _builder(cfg, space)
     out: list[float] = []
     for start in range(0, len(widths_list), chunk):
         part = widths_list[start:start + chunk]
@@ -240,8 +242,8 @@ def measure_networks(cfg: Any, widths_list: list[tuple[int, ...]], opts: BuildOp
     return out
 
 
-def network_samples(cfg: Any, widths_list: list[tuple[int, ...]], opts: BuildOptions, repeats: int, rounds: int
-                    ) -> list[list[list[float]]]:
+def network_samples(cfg: Any, widths_list: list[tuple[int, ...]], opts: BuildOptions, repeats: int, rounds: int,
+                    space: ShapeSpace | None = None) -> list[list[list[float]]]:
     """Wall-time samples [network][round][call] (ms) of the configured model at each widths, all timed round-robin
     in one set (ONNX Runtime), so a drift of the shared machine touches every network alike."""
     if opts.backend != "onnxruntime":
@@ -249,7 +251,7 @@ def network_samples(cfg: Any, widths_list: list[tuple[int, ...]], opts: BuildOpt
     from netadapt.latency.runtimes.onnx import export_onnx, ort_providers
     from netadapt.latency.runtimes.ort_timer import make_session, sample_sessions
 
-    build = _builder(cfg)
+    build = _builder(cfg, space)
     provider = ort_providers(opts.device)
     sessions = [make_session(export_onnx(build(w), tuple(cfg.input_size)), opts.threads, provider)
                 for w in widths_list]
@@ -257,10 +259,12 @@ def network_samples(cfg: Any, widths_list: list[tuple[int, ...]], opts: BuildOpt
     return samples
 
 
-def calibration_widths(cfg: Any, count: int, seed: int, granularity: int) -> list[tuple[int, ...]]:
+def calibration_widths(cfg: Any, count: int, seed: int, granularity: int, space: ShapeSpace | None = None
+                       ) -> list[tuple[int, ...]]:
     """The reference shape plus `count` random pruned shapes (seeded apart from any validation draw)."""
     rng = np.random.default_rng(seed)
-    return [reference_widths(cfg)] + [random_widths(cfg, rng, granularity) for _ in range(count)]
+    found = _space(cfg, space)
+    return [found.widths] + [random_widths(cfg, rng, granularity, space=found) for _ in range(count)]
 
 
 def _loo_mape(x: np.ndarray, y: np.ndarray) -> float:
@@ -274,8 +278,8 @@ def _loo_mape(x: np.ndarray, y: np.ndarray) -> float:
 
 
 def fit_calibration(table: LatencyTable, networks: list[tuple[list[LayerSignature], float]]) -> Calibration:
-    """Least-squares fit of whole-network latency on per-kind sums of table times (resize, add and concat, the
-    memory-bound kinds, share a scale).
+    """Least-squares fit of whole-network latency on per-kind sums of table times (dense and transposed convs
+    share a scale, and so do the memory-bound kinds: resize, add, mul, concat, act, maxpool).
 
     Two forms: a scale per kind plus an intercept, or one scale plus an intercept. With at least 8 networks the
     per-kind form is kept when its scales are positive and its leave-one-out error is no worse than the single
@@ -283,8 +287,8 @@ def fit_calibration(table: LatencyTable, networks: list[tuple[list[LayerSignatur
     """
     sums = [kind_sums((s, table.layer_ms(s)) for s in sigs) for sigs, _ in networks]
     y = np.array([ms for _, ms in networks])
-    columns = [[s["conv"] for s in sums], [s["dwconv"] for s in sums],
-               [s["resize"] + s["add"] + s["concat"] for s in sums]]
+    columns = [[s["conv"] + s["deconv"] for s in sums], [s["dwconv"] for s in sums],
+               [sum(s[k] for k in MEMORY_KINDS) for s in sums]]
     ones = np.ones(len(y))
     single = np.column_stack([np.sum(columns, axis=0), ones])
     scale = None
@@ -292,7 +296,7 @@ def fit_calibration(table: LatencyTable, networks: list[tuple[list[LayerSignatur
         x = np.column_stack(columns + [ones])
         coef, *_ = np.linalg.lstsq(x, y, rcond=None)
         if np.all(coef[:3] > 0) and _loo_mape(x, y) <= _loo_mape(single, y) + 1e-12:
-            scale = {"conv": coef[0], "dwconv": coef[1], "resize": coef[2], "add": coef[2], "concat": coef[2]}
+            scale = {"conv": coef[0], "deconv": coef[0], "dwconv": coef[1], **{k: coef[2] for k in MEMORY_KINDS}}
             intercept = coef[3]
     if scale is None:
         (k, intercept), *_ = np.linalg.lstsq(single, y, rcond=None)
@@ -323,16 +327,17 @@ def _options_text(cfg: Any) -> str:
     return ", ".join(f"{k}={v}" for k, v in dataclasses.asdict(options).items()) if options is not None else ""
 
 
-def _model_summary(cfg: Any) -> str:
-    return f"{cfg.model.name}({_options_text(cfg)}) widths={list(reference_widths(cfg))}"
+def _model_summary(cfg: Any, space: ShapeSpace | None = None) -> str:
+    return f"{cfg.model.name}({_options_text(cfg)}) {_space(cfg, space).description}"
 
 
-def _meta(cfg: Any, opts: BuildOptions, method: str, how: str, **extra: Any) -> TableMeta:
+def _meta(cfg: Any, opts: BuildOptions, method: str, how: str, space: ShapeSpace | None = None,
+          **extra: Any) -> TableMeta:
     values = dict(name="", backend=opts.backend, backend_version=_backend_version(opts.backend),
                   device=opts.device, threads=opts.threads, input_size=tuple(cfg.input_size),
                   granularity=opts.granularity, align=opts.align, method=method, how=how,
                   date=time.strftime("%Y-%m-%dT%H:%M:%S%z"),
-                  machine=platform.processor() or platform.machine(), model=_model_summary(cfg),
+                  machine=platform.processor() or platform.machine(), model=_model_summary(cfg, space),
                   measurement={"warmup": opts.warmup, "repeats": opts.repeats, "rounds": opts.rounds,
                                "grid_points": opts.grid_points,
                                "signature_sessions": _SESSIONS[signature_clock(opts)]},
@@ -365,30 +370,32 @@ def _reusable(path: Path, opts: BuildOptions, cfg: Any) -> dict[LayerSignature, 
 
 
 def build_table(cfg: Any, opts: BuildOptions, out: str | Path | None = None,
-                progress: Callable[[str], None] | None = None) -> tuple[LatencyTable, BuildReport]:
-    """Measure (or reuse) every reachable signature, fit the calibration, write the table; return it."""
+                progress: Callable[[str], None] | None = None, space: ShapeSpace | None = None
+                ) -> tuple[LatencyTable, BuildReport]:
+    """Measure (or reuse) every reachable signature, fit the calibration, write the table; return it.
+
+    `space`: the pruned shapes to cover (default: the config's model.widths; netadapt.pruning.shapes.group_space
+    for any other prunable model)."""
     started = time.perf_counter()
-    template = model_template(cfg)
-    if template is None:
-        raise ConfigError(f"model.name: build-lut enumerates pruned shapes from model.widths, which "
-                          f"{cfg.model.name} ({_options_text(cfg)}) lacks; use resource.oracle=latency for this model")
+    space = _space(cfg, space)
+    template = _template(cfg, space)
     path = Path(out) if out is not None else default_table_path(cfg, opts)
-    sigs = enumerate_signatures(template, reference_widths(cfg), opts.granularity, opts.grid_points, opts.align)
+    sigs = enumerate_signatures(template, space.widths, opts.granularity, opts.grid_points, opts.align)
     cached = _reusable(path, opts, cfg)
     todo = [s for s in sigs if s not in cached]
     entries = [cached[s] for s in sigs if s in cached] + _timing_entries(todo, opts, progress=progress)
-    networks = calibration_widths(cfg, opts.calibration_networks, opts.seed, opts.granularity)
+    networks = calibration_widths(cfg, opts.calibration_networks, opts.seed, opts.granularity, space)
     if progress is not None:
         progress(f"whole networks for calibration: {len(networks)}")
     if opts.backend == "onnxruntime":  # round-robin over all of them: a load drift touches every network alike
         samples = network_samples(cfg, networks, opts, repeats=opts.calibration_rounds * 10,
-                                  rounds=opts.calibration_rounds)
+                                  rounds=opts.calibration_rounds, space=space)
         measured = [float(np.median([v for block in s for v in block])) for s in samples]
     else:
-        measured = measure_networks(cfg, networks, opts)
+        measured = measure_networks(cfg, networks, opts, space=space)
     how = _HOW_MEASURED.format(repeats=opts.repeats, warmup=opts.warmup, networks=len(networks),
                                clock=_CLOCK_WORDS[signature_clock(opts)])
-    table = LatencyTable(_meta(cfg, opts, "measured", how), entries)
+    table = LatencyTable(_meta(cfg, opts, "measured", how, space), entries)
     calibration = fit_calibration(table, [(template.signatures_for(w), ms) for w, ms in zip(networks, measured)])
     seconds = time.perf_counter() - started
     table = LatencyTable(dataclasses.replace(table.meta, calibration=calibration, build_seconds=round(seconds, 1)),
@@ -398,6 +405,15 @@ def build_table(cfg: Any, opts: BuildOptions, out: str | Path | None = None,
     report = BuildReport(str(csv_path), len(sigs), len(todo), len(sigs) - len(todo), len(networks), seconds,
                          calibration)
     return table, report
+
+
+def _template(cfg: Any, space: ShapeSpace) -> WidthsTemplate:
+    template = space_template(space, tuple(cfg.input_size))
+    if template is None:
+        raise ConfigError(f"model: the signatures of {cfg.model.name} ({_options_text(cfg)}) could not be tied to "
+                          f"its {space.slots} (a probe network's channel counts were ambiguous); price this "
+                          f"model with resource.oracle=latency")
+    return template
 
 
 def build_lut(cfg: Any, out: str | Path | None = None, *, backend: str | None = None, device: str | None = None,
@@ -431,33 +447,31 @@ calibration. manifest.json lists them all.
 """
 
 
-def write_bundle(cfg: Any, opts: BuildOptions, folder: str | Path) -> Path:
+def write_bundle(cfg: Any, opts: BuildOptions, folder: str | Path, space: ShapeSpace | None = None) -> Path:
     """Write the signature models, whole calibration networks, manifest and measuring script to `folder`."""
     from netadapt.latency.runtimes import ort_timer
     from netadapt.latency.runtimes.onnx import export_onnx, signature_onnx
 
     if opts.backend != "onnxruntime":
         raise ConfigError("--bundle: a bundle is measured with ONNX Runtime; use --backend onnxruntime")
-    template = model_template(cfg)
-    if template is None:
-        raise ConfigError(f"model.name: a bundle enumerates pruned shapes from model.widths, which "
-                          f"{cfg.model.name} lacks")
+    space = _space(cfg, space)
+    template = _template(cfg, space)
     folder = Path(folder)
     (folder / "blocks").mkdir(parents=True, exist_ok=True)
     (folder / "networks").mkdir(parents=True, exist_ok=True)
     entries = []
-    for i, sig in enumerate(enumerate_signatures(template, reference_widths(cfg), opts.granularity,
+    for i, sig in enumerate(enumerate_signatures(template, space.widths, opts.granularity,
                                                  opts.grid_points, opts.align)):
         name = f"blocks/{i:05d}.onnx"
         _write_bytes(folder / name, signature_onnx(sig))
         entries.append({"kind": "signature", "file": name, "signature": sig.to_row()})
-    build = _builder(cfg)
-    for i, widths in enumerate(calibration_widths(cfg, opts.calibration_networks, opts.seed, opts.granularity)):
+    for i, widths in enumerate(calibration_widths(cfg, opts.calibration_networks, opts.seed, opts.granularity,
+                                                  space)):
         name = f"networks/{i:03d}.onnx"
-        _write_bytes(folder / name, export_onnx(build(widths), tuple(cfg.input_size)))
+        _write_bytes(folder / name, export_onnx(space.build(widths), tuple(cfg.input_size)))
         entries.append({"kind": "network", "file": name, "widths": list(widths)})
     manifest = {"name": cfg.name, "input_size": list(cfg.input_size), "threads": opts.threads,
-                "granularity": opts.granularity, "model": _model_summary(cfg), "entries": entries}
+                "granularity": opts.granularity, "model": _model_summary(cfg, space), "entries": entries}
     write_json_atomic(folder / "manifest.json", manifest)
     shutil.copyfile(ort_timer.__file__, folder / "measure.py")
     h, w = cfg.input_size
@@ -488,16 +502,16 @@ def _read_measured_csv(path: Path) -> tuple[dict, list[dict]]:
 
 
 def import_measurements(cfg: Any, csv_path: str | Path, out: str | Path | None = None,
-                        opts: BuildOptions | None = None) -> tuple[LatencyTable, BuildReport]:
+                        opts: BuildOptions | None = None, space: ShapeSpace | None = None
+                        ) -> tuple[LatencyTable, BuildReport]:
     """Turn a bundle's measured CSV into a calibrated table; its header's runtime and threads are recorded."""
     started = time.perf_counter()
     csv_path = Path(csv_path)
     header, rows = _read_measured_csv(csv_path)
     opts = dataclasses.replace(opts or BuildOptions(), backend=header["backend"], device=header["device"],
                                threads=int(header["threads"]))
-    template = model_template(cfg)
-    if template is None:
-        raise ConfigError(f"model.name: {cfg.model.name} has no widths template to import a table for")
+    space = _space(cfg, space)
+    template = _template(cfg, space)
     entries, networks = [], []
     for row in rows:
         timing = (float(row["median_ms"]), float(row["p10_ms"]), float(row["p90_ms"]), int(row["repeats"]))
@@ -510,7 +524,7 @@ def import_measurements(cfg: Any, csv_path: str | Path, out: str | Path | None =
     how = ("imported from a measuring bundle run on the device: " + _HOW_MEASURED.format(
         repeats=header.get("repeats", "?"), warmup=header.get("warmup", "?"), networks=len(networks),
         clock=_CLOCK_WORDS.get(clock, clock)))
-    meta = _meta(cfg, opts, "measured", how, backend_version=header["backend_version"],
+    meta = _meta(cfg, opts, "measured", how, space, backend_version=header["backend_version"],
                  machine=header.get("machine", ""), date=header.get("date", ""), signature_clock=clock)
     table = LatencyTable(meta, entries)
     calibration = fit_calibration(table, networks) if networks else Calibration()

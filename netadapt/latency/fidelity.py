@@ -31,6 +31,7 @@ from netadapt.latency.build_lut import (
     random_widths,
     reference_widths,
 )
+from netadapt.latency.shapes import ShapeSpace
 from netadapt.latency.table import LatencyTable
 
 __all__ = ["FidelityResult", "PREDICTORS", "validate_table", "fidelity_metrics", "one_group_neighbours",
@@ -146,9 +147,10 @@ def fidelity_metrics(result: FidelityResult, predictor: str) -> dict[str, float]
 
 
 def one_group_neighbours(cfg: Any, widths: tuple[int, ...], rng: np.random.Generator, count: int,
-                         granularity: int = 8, fraction: float = 0.25) -> list[tuple[int, ...]]:
+                         granularity: int = 8, fraction: float = 0.25, space: ShapeSpace | None = None
+                         ) -> list[tuple[int, ...]]:
     """`count` shapes that each prune one channel group of `widths` by about `fraction` (a NetAdapt step)."""
-    couple = couple_widths(cfg)
+    couple = couple_widths(cfg, space)
     free = [i for i in range(len(widths)) if widths[i] > granularity
             and tuple(couple([w - granularity if j == i else w for j, w in enumerate(widths)])) != tuple(widths)]
     out = []
@@ -159,27 +161,30 @@ def one_group_neighbours(cfg: Any, widths: tuple[int, ...], rng: np.random.Gener
     return out
 
 
-def validation_shapes(cfg: Any, n: int, granularity: int = 8, neighbours: int = 2, seed: int = VALIDATION_SEED
+def validation_shapes(cfg: Any, n: int, granularity: int = 8, neighbours: int = 2, seed: int = VALIDATION_SEED,
+                      space: ShapeSpace | None = None
                       ) -> tuple[list[tuple[int, ...]], list[list[tuple[int, ...]]]]:
     """The n random pruned shapes a validation measures and, for each, its one-group-pruned neighbours."""
     rng = np.random.default_rng(seed)
-    parents = [random_widths(cfg, rng, granularity) for _ in range(n)]
-    return parents, [one_group_neighbours(cfg, w, rng, neighbours, granularity) for w in parents]
+    parents = [random_widths(cfg, rng, granularity, space=space) for _ in range(n)]
+    return parents, [one_group_neighbours(cfg, w, rng, neighbours, granularity, space=space) for w in parents]
 
 
-def predict_shapes(cfg: Any, table: LatencyTable, widths: list[tuple[int, ...]]) -> dict[str, list[float]]:
+def predict_shapes(cfg: Any, table: LatencyTable, widths: list[tuple[int, ...]],
+                   space: ShapeSpace | None = None) -> dict[str, list[float]]:
     """Each predictor's latency (ms) for each shape: the calibrated table, the naive sum, the conv-only sum."""
-    template = model_template(cfg)
+    template = model_template(cfg, space)
     sigs = [template.signatures_for(w) for w in widths]
     return {"lut": [table.predict(s) for s in sigs],
             "naive_sum": [table.predict(s, calibrated=False) for s in sigs],
             "conv_only": [table.raw_sum(s, kinds=("conv", "dwconv")) for s in sigs]}
 
 
-def rescore(result: FidelityResult, cfg: Any, table: LatencyTable) -> FidelityResult:
+def rescore(result: FidelityResult, cfg: Any, table: LatencyTable, space: ShapeSpace | None = None
+            ) -> FidelityResult:
     """The same measurements predicted by another table (compare tables without measuring again)."""
-    return dataclasses.replace(result, predicted=predict_shapes(cfg, table, result.widths),
-                               neighbour_predicted=predict_shapes(cfg, table, result.neighbour_widths))
+    return dataclasses.replace(result, predicted=predict_shapes(cfg, table, result.widths, space),
+                               neighbour_predicted=predict_shapes(cfg, table, result.neighbour_widths, space))
 
 
 def result_from_json(raw: dict) -> FidelityResult:
@@ -193,10 +198,11 @@ def result_from_json(raw: dict) -> FidelityResult:
 
 def validate_table(cfg: Any, table: LatencyTable, n: int, opts: BuildOptions, neighbours: int = 2,
                    seed: int = VALIDATION_SEED, rounds: int = 12, calls_per_round: int = 10,
-                   reference_copies: int = 6, progress: Callable[[str], None] | None = None) -> FidelityResult:
+                   reference_copies: int = 6, progress: Callable[[str], None] | None = None,
+                   space: ShapeSpace | None = None) -> FidelityResult:
     """Draw n random pruned shapes and their neighbours, measure all round-robin end to end, predict each."""
-    reference = reference_widths(cfg)
-    parents, kids = validation_shapes(cfg, n, opts.granularity, neighbours, seed)
+    reference = reference_widths(cfg, space)
+    parents, kids = validation_shapes(cfg, n, opts.granularity, neighbours, seed, space)
     # Order: each parent directly followed by its neighbours; reference copies spread evenly through the set.
     shapes: list[tuple[int, ...]] = []
     roles: list[tuple[str, int]] = []
@@ -213,7 +219,7 @@ def validate_table(cfg: Any, table: LatencyTable, n: int, opts: BuildOptions, ne
             roles.append(("kid", i))
     if progress is not None:
         progress(f"validation: {len(shapes)} networks round-robin, {rounds} rounds x {calls_per_round} calls")
-    samples = network_samples(cfg, shapes, opts, repeats=rounds * calls_per_round, rounds=rounds)
+    samples = network_samples(cfg, shapes, opts, repeats=rounds * calls_per_round, rounds=rounds, space=space)
     medians = [float(np.median([v for block in s for v in block])) for s in samples]
     parent_at = {i: j for j, (r, i) in enumerate(roles) if r == "parent"}
     refs = [j for j, (r, _) in enumerate(roles) if r == "ref"]
@@ -227,9 +233,9 @@ def validate_table(cfg: Any, table: LatencyTable, n: int, opts: BuildOptions, ne
     ref_median = float(np.median([medians[j] for j in refs])) if refs else float("nan")
     null = [paired_reduction(samples[a], samples[a + 1]) / ref_median for a in refs[::2]]
     kid_widths = [w for ks in kids for w in ks]
-    return FidelityResult(parents, measured, predict_shapes(cfg, table, parents), kid_parent, kid_measured,
-                          predict_shapes(cfg, table, kid_widths), [medians[j] for j in refs], kid_reduction, null,
-                          kid_widths)
+    return FidelityResult(parents, measured, predict_shapes(cfg, table, parents, space), kid_parent, kid_measured,
+                          predict_shapes(cfg, table, kid_widths, space), [medians[j] for j in refs], kid_reduction,
+                          null, kid_widths)
 
 
 def format_fidelity(result: FidelityResult) -> str:

@@ -18,10 +18,10 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-import torch
 
 from netadapt.errors import ConfigError
-from netadapt.latency.signatures import LayerSignature, trace_signatures
+from netadapt.latency.onnx_graph import trace_signatures
+from netadapt.latency.signatures import LayerSignature
 from netadapt.latency.table import Calibration, LatencyTable, TableEntry, TableMeta
 
 __all__ = ["DeviceModel", "TX2_GPU", "TX2_CPU", "PAPER_TX2_TVM_MS", "PAPER_PRUNED_WIDTHS", "calibrate",
@@ -92,7 +92,7 @@ PAPER_PRUNED_WIDTHS = (16, 56, 88, 120, 144, 256, 408, 376, 272, 288, 296, 328, 
 
 
 def network_signatures(row: str, input_size: tuple[int, int] = (224, 224)) -> list[LayerSignature]:
-    """Signatures of the paper's MobileNet-NNConv5 variants (built on the meta device: shapes only)."""
+    """Signatures of the paper's MobileNet-NNConv5 variants."""
     from netadapt.models.fastdepth import FastDepth, FastDepthOptions
 
     options = {"standard_decoder": FastDepthOptions(depthwise=False, skip="none"),
@@ -100,9 +100,7 @@ def network_signatures(row: str, input_size: tuple[int, int] = (224, 224)) -> li
                "depthwise_skip_add": FastDepthOptions(depthwise=True, skip="add"),
                "pruned": FastDepthOptions(depthwise=True, skip="add")}[row]
     widths = PAPER_PRUNED_WIDTHS if row == "pruned" else None
-    with torch.device("meta"):
-        model = FastDepth(options, widths)
-    return trace_signatures(model, input_size)
+    return trace_signatures(FastDepth(options, widths), input_size)
 
 
 def calibrate(device: DeviceModel, rows: dict[str, float]) -> DeviceModel:

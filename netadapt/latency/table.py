@@ -26,16 +26,17 @@ from netadapt.errors import ConfigError
 from netadapt.io import write_json_atomic, write_text_atomic
 from netadapt.latency.signatures import SIGNATURE_FIELDS, LayerSignature
 
-__all__ = ["SCHEMA_VERSION", "KINDS", "TableEntry", "Calibration", "TableMeta", "LatencyTable", "signature_kind",
-           "kind_sums", "table_paths"]
+__all__ = ["SCHEMA_VERSION", "KINDS", "MEMORY_KINDS", "TableEntry", "Calibration", "TableMeta", "LatencyTable",
+           "signature_kind", "kind_sums", "table_paths"]
 
 SCHEMA_VERSION = 1
 TIMING_FIELDS = ("median_ms", "p10_ms", "p90_ms", "repeats")
-KINDS = ("conv", "dwconv", "resize", "add", "concat")
+KINDS = ("conv", "dwconv", "deconv", "resize", "add", "mul", "concat", "act", "maxpool")
+MEMORY_KINDS = ("resize", "add", "mul", "concat", "act", "maxpool")  # memory-bound: one calibration scale
 
 
 def signature_kind(sig: LayerSignature) -> str:
-    """The calibration kind of a signature: dense conv, depthwise conv, resize, add or concat."""
+    """The calibration kind of a signature: dense or depthwise conv, or the op (deconv, resize, add, ...)."""
     if sig.op == "conv":
         return "dwconv" if sig.depthwise else "conv"
     return sig.op
@@ -90,6 +91,17 @@ class TableMeta:
     # kernel time, layout reorders excluded). Tables written before this key existed are wall time.
     signature_clock: str = "wall"
     schema_version: int = SCHEMA_VERSION
+
+    def target(self) -> str:
+        """The device and runtime the table prices, in words: what a run on this table prunes for."""
+        how = [self.backend if not self.backend_version or self.backend_version == "n/a"
+               else f"{self.backend} {self.backend_version}"]
+        if self.threads:
+            how.append(f"{self.threads} thread{'s' if self.threads != 1 else ''}")
+        method = "estimated" if self.method == "estimated" else "measured"
+        if method not in self.backend:
+            how.append(method)
+        return f"{self.device}: {', '.join(how)}"
 
     def to_json(self) -> dict:
         out = dataclasses.asdict(self)
@@ -235,7 +247,7 @@ class _FamilyGrid:
 
     def __init__(self, entries: list[TableEntry], align: int):
         sig = entries[0].signature
-        self.line = sig.op in ("resize", "add") or sig.depthwise
+        self.line = sig.is_line
         self.align = align
         self.values: dict[tuple[int, int], float] = {}
         for e in entries:
@@ -282,7 +294,8 @@ class LatencyTable:
     def __init__(self, meta: TableMeta, entries: Iterable[TableEntry], source: str = "<memory>"):
         self.meta = meta
         self.source = source
-        self.entries: dict[LayerSignature, TableEntry] = {e.signature: e for e in entries}
+        # keyed by the canonical spelling, so rows written as "bn" price today's "bias" (the same kernel)
+        self.entries: dict[LayerSignature, TableEntry] = {e.signature.canonical(): e for e in entries}
         families: dict[tuple, list[TableEntry]] = {}
         for e in self.entries.values():
             families.setdefault(e.signature.family(), []).append(e)
@@ -350,7 +363,11 @@ class LatencyTable:
     # ---- checking --------------------------------------------------------------------------------------------
     def check(self, *, backend: str | None = None, device: str | None = None, threads: int | None = None,
               input_size: tuple[int, int] | None = None) -> None:
-        """Raise ConfigError when the table was built for another backend, device, thread count or input size."""
+        """Raise ConfigError when the table was built for another backend, device, thread count or input size.
+
+        For measuring on this machine against the table (its fidelity). A run that prices networks with the table
+        checks only the input size (`check_for_run`): the table describes its target, not this machine.
+        """
         wanted = {"backend": backend, "device": device, "threads": threads,
                   "input_size": tuple(input_size) if input_size is not None else None}
         for key, value in wanted.items():
@@ -361,13 +378,26 @@ class LatencyTable:
                                   f"{_show(value)}; rebuild with netadapt build-lut CONFIG (or set "
                                   f"{config_key}={_show(found)})")
 
+    def check_for_run(self, input_size: tuple[int, int]) -> None:
+        """Raise ConfigError when the table cannot price this run's networks: another input size.
+
+        Backend, device and threads are not compared with `resource.*`: those configure timing on this machine
+        (the latency oracle, the end-of-run measurement), while the table prices its own target, which may be
+        another device (a TX2, a phone) or an estimate of one.
+        """
+        if tuple(self.meta.input_size) != tuple(input_size):
+            raise ConfigError(f"{self.source}: table built for input_size={_show(self.meta.input_size)} on "
+                              f"{self.meta.target()}, but input_size is {_show(tuple(input_size))}; a table prices "
+                              f"only the input size it was built for: rebuild it with netadapt build-lut CONFIG "
+                              f"on the target (or set input_size={_show(self.meta.input_size)})")
+
     # ---- prediction ------------------------------------------------------------------------------------------
     def layer_ms(self, sig: LayerSignature) -> float:
         """The table time of one signature (interpolated between grid points); an error when it is outside."""
         cached = self._cache.get(sig)
         if cached is not None:
             return cached
-        entry = self.entries.get(sig)
+        entry = self.entries.get(sig.canonical())
         if entry is not None:
             value = entry.median_ms
         else:

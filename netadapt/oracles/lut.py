@@ -2,14 +2,16 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any, Callable, Iterable
 
 from torch import nn
 
 from netadapt.errors import ConfigError
 from netadapt.latency.build_lut import model_template
-from netadapt.latency.signatures import LayerSignature, WidthsTemplate, trace_signatures
+from netadapt.latency.onnx_graph import trace_signatures
+from netadapt.latency.shapes import ShapeSpace, WidthsTemplate, space_template
+from netadapt.latency.signatures import LayerSignature
 from netadapt.latency.table import LatencyTable
 from netadapt.plugins.oracles import register_oracle
 
@@ -25,6 +27,12 @@ class LutOracle:
     template: WidthsTemplate | None = None
     name: str = "lut"
     unit: str = "ms"
+    _space_templates: dict = field(default_factory=dict, init=False, repr=False, compare=False)
+
+    @property
+    def target(self) -> str:
+        """The device and runtime the table prices (its metadata), e.g. "tx2-gpu: tvm (estimated)"."""
+        return self.table.meta.target()
 
     def resource(self, model: nn.Module) -> float:
         return self.table.predict(trace_signatures(model, self.input_size))
@@ -35,18 +43,29 @@ class LutOracle:
     def predict_signatures(self, signatures: Iterable[LayerSignature]) -> float:
         return self.table.predict(signatures)
 
-    def pricer_for(self, model: nn.Module) -> Callable[[nn.Module], float] | None:
+    def pricer_for(self, model: nn.Module, space: Callable[[], ShapeSpace] | None = None
+                   ) -> Callable[[nn.Module], float] | None:
         """A tracing-free price for `model` and every network pruned from it, or None.
 
-        Valid when the widths template reproduces `model`'s traced signatures exactly: pruning then changes only
-        channel counts, which the template maps from the pruned network's `widths`. Checked here, once.
+        Valid when a template reproduces `model`'s signatures exactly: pruning then changes only channel counts,
+        which the template maps from the pruned network's widths. First the config's template (`model.widths`);
+        else, given `space` (a function returning the model's channel-group shape space, made once by the
+        caller), that space's template. Checked here, once per call (one export of `model`).
         """
         widths = getattr(model, "widths", None)
-        if self.template is None or widths is None:
+        if self.template is not None and widths is not None:
+            if self.template.signatures_for(tuple(widths)) == trace_signatures(model, self.input_size):
+                return lambda pruned: self.predict_widths(tuple(pruned.widths))
+        if space is None:
             return None
-        if self.template.signatures_for(tuple(widths)) != trace_signatures(model, self.input_size):
+        shapes = space()
+        if id(shapes) not in self._space_templates:
+            self._space_templates[id(shapes)] = (shapes, space_template(shapes, self.input_size))
+        template = self._space_templates[id(shapes)][1]
+        if template is None or template.signatures_for(shapes.widths_of(model)) != trace_signatures(
+                model, self.input_size):
             return None
-        return lambda pruned: self.predict_widths(tuple(pruned.widths))
+        return lambda pruned: self.table.predict(template.signatures_for(shapes.widths_of(pruned)))
 
     def predict_widths(self, widths: tuple[int, ...] | list[int]) -> float:
         """Latency of the configured model rebuilt with `widths`: no model, no tracing (microseconds)."""
@@ -57,13 +76,16 @@ class LutOracle:
 
 
 def load_table_for(cfg: Any) -> LatencyTable:
-    """The table `resource.table` names, checked against the config's backend, device, threads, input size."""
+    """The table `resource.table` names, checked against the config's input size.
+
+    The table's own metadata names the target it prices; `resource.backend/device/threads` configure timing on
+    this machine and are not compared with it (a TX2 table is used from a workstation).
+    """
     if not cfg.resource.table:
         raise ConfigError("resource.table: required with resource.oracle=lut (a latency_tables/NAME.csv); build "
                           "one with netadapt build-lut CONFIG")
     table = LatencyTable.read(cfg.resource.table)
-    table.check(backend=cfg.resource.backend, device=cfg.resource.device, threads=cfg.resource.threads,
-                input_size=tuple(cfg.input_size))
+    table.check_for_run(tuple(cfg.input_size))
     return table
 
 

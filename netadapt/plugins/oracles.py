@@ -13,7 +13,7 @@ from torch import nn
 
 from netadapt.plugins.registry import Registry
 
-__all__ = ["Oracle", "register_oracle", "create_oracle", "list_oracles"]
+__all__ = ["Oracle", "register_oracle", "create_oracle", "list_oracles", "oracle_target"]
 
 ENTRY_POINT_GROUP = "netadapt.oracles"
 
@@ -24,7 +24,8 @@ class Oracle(Protocol):
 
     An oracle may also offer `pricer_for(model) -> Callable | None`: a faster function giving the same value as
     `resource` for `model` and every network pruned from it (the width search calls it on each probe), or None
-    where it cannot promise that.
+    where it cannot promise that, and `target`: the device and runtime it prices, in words (a latency table's
+    device, or this machine for measured latency); counting oracles have none.
     """
 
     name: str
@@ -61,3 +62,9 @@ def create_oracle(cfg: Any, name: str | None = None) -> Oracle:
         >>> netadapt.create_oracle(cfg, "macs").resource(model)   # MACs at the config's input size
     """
     return ORACLES.get(name or cfg.resource.oracle)(cfg)
+
+
+def oracle_target(oracle: Oracle) -> str | None:
+    """The oracle's `target` (the device it prices, in words), or None for one that counts (MACs, weights)."""
+    target = getattr(oracle, "target", None)
+    return target if isinstance(target, str) and target else None

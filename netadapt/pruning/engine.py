@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import copy
 import hashlib
+import inspect
 import math
 import time
 from dataclasses import dataclass
@@ -27,6 +28,7 @@ from netadapt.io import write_json_atomic
 from netadapt.latency.runtimes.onnx import export_onnx_file
 from netadapt.oracles.latency import LatencyOracle
 from netadapt.plugins.executors import create_executor
+from netadapt.plugins.oracles import oracle_target
 from netadapt.pruning.finetune import finetune, resolve_device
 from netadapt.pruning.groups import ChannelGroup, channel_groups, keep_indices, prune_group, pruned_copy
 from netadapt.pruning.proposal import (
@@ -39,6 +41,7 @@ from netadapt.pruning.proposal import (
 )
 from netadapt.pruning.schedule import ReductionSchedule
 from netadapt.pruning.search import search_width
+from netadapt.pruning.shapes import group_space
 from netadapt.pruning.uniform import uniformly_pruned
 from netadapt.runs.budget import parse_budget
 from netadapt.runs.checkpoint import read_checkpoint, save_checkpoint
@@ -152,6 +155,7 @@ class NetAdapt:
         self.device = resolve_device(config.device)
         self.example = example_inputs if example_inputs is not None else torch.randn(1, 3, *config.input_size)
         self.higher_is_better = getattr(task, "higher_is_better", {}).get(task.metric, True)
+        self._shape_space = None  # the reference's channel-group shape space, made when a lut oracle needs it
         self._log: Callable[[str], None] = (lambda msg: tqdm.write(msg)) if progress else (lambda msg: None)
 
     # ----- resources and budget -------------------------------------------------------------------------------
@@ -197,9 +201,27 @@ class NetAdapt:
     def _seed(self, iteration: int, group_index: int) -> int:
         return (self.cfg.seed * 1_000_003 + iteration * 1_009 + group_index) % (2**31)
 
+    def _pricer(self, model: nn.Module) -> Callable[[nn.Module], float] | None:
+        """The oracle's fast price for `model` and its pruned copies, where it has one (a lut oracle's template).
+
+        An oracle whose `pricer_for` takes `space` gets the channel-group shape space of the first network it
+        is asked about (the reference), made once: how a table prices a model its config cannot rebuild.
+        """
+        pricer_for = getattr(self.oracle, "pricer_for", None)
+        if pricer_for is None:
+            return None
+        if "space" not in inspect.signature(pricer_for).parameters:
+            return pricer_for(model)
+
+        def space():
+            if self._shape_space is None:
+                self._shape_space = group_space(model, self.example.to(self.device))
+            return self._shape_space
+
+        return pricer_for(model, space=space)
+
     def _propose(self, model: nn.Module, groups: list[ChannelGroup], iteration: int, target: float) -> list[Proposal]:
-        pricer = getattr(self.oracle, "pricer_for", None)
-        price = (pricer(model) if pricer is not None else None) or self._resource
+        price = self._pricer(model) or self._resource
         proposals = []
         for index, group in enumerate(groups):
             choice = search_width(model, group, target, price, self.na.granularity, self.na.min_channels)
@@ -423,12 +445,16 @@ class NetAdapt:
         row.update({f"val_{k}": v for k, v in metrics.items()})
         return row
 
+    def _timer(self) -> LatencyOracle:
+        """The end-of-run timing on this machine: the configured runtime, device and threads."""
+        r = self.cfg.resource
+        return LatencyOracle(tuple(self.cfg.input_size), backend=r.backend, device=r.device, threads=r.threads,
+                             warmup=r.warmup, repeats=r.repeats)
+
     def _measured_latency(self, reference: nn.Module, final: nn.Module) -> tuple[float, float]:
         """Reference and final network timed end to end, interleaved, under the configured runtime and threads."""
-        r = self.cfg.resource
-        timer = LatencyOracle(tuple(self.cfg.input_size), backend=r.backend, device=r.device, threads=r.threads,
-                              warmup=r.warmup, repeats=r.repeats)
-        before, after = timer.measure_many([copy.deepcopy(reference).cpu().eval(), copy.deepcopy(final).cpu().eval()])
+        models = [copy.deepcopy(reference).cpu().eval(), copy.deepcopy(final).cpu().eval()]
+        before, after = self._timer().measure_many(models)
         return before.median_ms, after.median_ms
 
     def _uniform_baseline(self, rd: RunDir, reference: nn.Module) -> list[dict]:
@@ -480,12 +506,13 @@ class NetAdapt:
         baseline = self._uniform_baseline(rd, reference)
         latency = self._measured_latency(reference, current)
         summary = {
-            "oracle": self.oracle.name, "unit": self.oracle.unit,
+            "oracle": self.oracle.name, "unit": self.oracle.unit, "target": oracle_target(self.oracle),
             "resource_before": initial, "resource_after": self._resource(current), "budget": budget,
             "iterations": len(prune_history), "metric": self.task.metric,
             "test_before": reference_test["test"], "test_after": final_test,
             "val_before": reference_test["val"], "uniform_baseline": baseline,
             "latency_before_ms": latency[0], "latency_after_ms": latency[1],
+            "latency_measured_on": self._timer().target,
         }
         write_json_atomic(rd.file("summary.json"), summary)
         return summary

@@ -61,40 +61,71 @@ def signature_onnx(sig: LayerSignature, seed: int = 0) -> bytes:
     shape_in = [sig.batch, sig.in_channels, sig.height, sig.width]
     inputs = [helper.make_tensor_value_info("x", TensorProto.FLOAT, shape_in)]
     nodes, inits = [], []
-    if sig.op == "conv":
-        k, pad = sig.kernel, sig.kernel // 2
-        weight = rng.standard_normal((sig.out_channels, sig.in_channels // sig.groups, k, k)).astype(np.float32)
-        inits += [_const("w", weight * 0.05)]
-        conv_inputs = ["x", "w"]
-        if {"bn", "bias"} & set(sig.fused.split("+")):  # a folded BatchNorm leaves a bias behind
-            inits.append(_const("b", rng.standard_normal(sig.out_channels).astype(np.float32)))
-            conv_inputs.append("b")
-        act = [f for f in sig.fused.split("+") if f in ("relu", "relu6")]
-        nodes.append(helper.make_node("Conv", conv_inputs, ["c" if act else "y"], kernel_shape=[k, k],
-                                      strides=[sig.stride] * 2, pads=[pad] * 4, group=sig.groups))
-        if act == ["relu"]:
-            nodes.append(helper.make_node("Relu", ["c"], ["y"]))
-        elif act == ["relu6"]:
-            inits += [_const("lo", np.array(0.0, np.float32)), _const("hi", np.array(6.0, np.float32))]
-            nodes.append(helper.make_node("Clip", ["c", "lo", "hi"], ["y"]))
+    if sig.op in ("conv", "deconv"):
+        nodes += _conv_nodes(sig, rng, inits)
     elif sig.op == "resize":
         inits.append(_const("scales", np.array([1, 1, 2, 2], np.float32)))
         nodes.append(helper.make_node("Resize", ["x", "", "scales"], ["y"], mode="nearest",
                                       coordinate_transformation_mode="asymmetric", nearest_mode="floor"))
-    elif sig.op == "add":
-        inputs.append(helper.make_tensor_value_info("x2", TensorProto.FLOAT, shape_in))
-        nodes.append(helper.make_node("Add", ["x", "x2"], ["y"]))
+    elif sig.op in ("add", "mul"):
+        if sig.fused == "bcast":  # a product with a one-channel map, a constant as in an unpooling mask
+            inits.append(_const("m", rng.standard_normal((1, 1, sig.height, sig.width)).astype(np.float32)))
+            second = "m"
+        else:
+            inputs.append(helper.make_tensor_value_info("x2", TensorProto.FLOAT, shape_in))
+            second = "x2"
+        nodes.append(helper.make_node(sig.op.capitalize(), ["x", second], ["y"]))
     elif sig.op == "concat":
         shape_second = [sig.batch, sig.out_channels, sig.height, sig.width]
         inputs.append(helper.make_tensor_value_info("x2", TensorProto.FLOAT, shape_second))
         nodes.append(helper.make_node("Concat", ["x", "x2"], ["y"], axis=1))
+    elif sig.op == "act":
+        nodes += _activation_nodes(sig.fused, "x", inits)
+    elif sig.op == "maxpool":
+        pad = (sig.kernel - 1) // 2
+        nodes.append(helper.make_node("MaxPool", ["x"], ["y"], kernel_shape=[sig.kernel] * 2,
+                                      strides=[sig.stride] * 2, pads=[pad] * 4))
     else:
-        raise ConfigError(f"signature {sig.label()}: no ONNX form for op {sig.op!r} (known: conv, resize, add, "
-                          f"concat)")
+        raise ConfigError(f"signature {sig.label()}: no ONNX form for op {sig.op!r} (known: conv, deconv, resize, "
+                          f"add, mul, concat, act, maxpool)")
     output = helper.make_tensor_value_info("y", TensorProto.FLOAT, None)
     graph = helper.make_graph(nodes, "signature", inputs, [output], initializer=inits)
     model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", OPSET)], producer_name="netadapt")
     return model.SerializeToString()
+
+
+def _activation_nodes(fused: str, source: str, inits: list) -> list:
+    """Relu or Clip(0, 6) from `source` to "y", as the exporter writes nn.ReLU and nn.ReLU6."""
+    act = [f for f in fused.split("+") if f in ("relu", "relu6")]
+    if act == ["relu"]:
+        return [helper.make_node("Relu", [source], ["y"])]
+    if act == ["relu6"]:
+        inits += [_const("lo", np.array(0.0, np.float32)), _const("hi", np.array(6.0, np.float32))]
+        return [helper.make_node("Clip", [source, "lo", "hi"], ["y"])]
+    return []
+
+
+def _conv_nodes(sig: LayerSignature, rng: np.random.Generator, inits: list) -> list:
+    """A Conv ('same' padding) or a ConvTranspose (output stride x input), then its fused activation."""
+    k = sig.kernel
+    if sig.op == "conv":
+        weight_shape = (sig.out_channels, sig.in_channels // sig.groups, k, k)
+        pads, extra = [k // 2] * 4, {}
+    else:
+        output_padding = (k - sig.stride) % 2
+        pad = (k - sig.stride + output_padding) // 2
+        weight_shape = (sig.in_channels, sig.out_channels // sig.groups, k, k)
+        pads, extra = [pad] * 4, {"output_padding": [output_padding] * 2}
+    inits.append(_const("w", rng.standard_normal(weight_shape).astype(np.float32) * 0.05))
+    conv_inputs = ["x", "w"]
+    if {"bn", "bias"} & set(sig.fused.split("+")):  # a folded BatchNorm leaves a bias behind
+        inits.append(_const("b", rng.standard_normal(sig.out_channels).astype(np.float32)))
+        conv_inputs.append("b")
+    tail = _activation_nodes(sig.fused, "c", inits)
+    op = "Conv" if sig.op == "conv" else "ConvTranspose"
+    conv = helper.make_node(op, conv_inputs, ["c" if tail else "y"], kernel_shape=[k, k], strides=[sig.stride] * 2,
+                            pads=pads, group=sig.groups, **extra)
+    return [conv] + tail
 
 
 def ort_providers(device: str) -> str:
