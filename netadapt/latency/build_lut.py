@@ -92,7 +92,7 @@ def _space(cfg: Any, space: ShapeSpace | None) -> ShapeSpace:
     """`space`, or the config's own (a model whose builder takes widths); an error naming the fix otherwise."""
     found = space if space is not None else config_space(cfg)
     if found is None:
-        raise ConfigError(f"model: {cfg.model.name} ({_options_text(cfg)}) cannot be rebuilt from model.widths; "
+        raise ConfigError(f"model: {_model_text(cfg)} cannot be rebuilt from model.widths; "
                           f"pass its channel groups as the shape space (netadapt build-lut does: "
                           f"netadapt.pruning.shapes.group_space(model, example))")
     return found
@@ -164,12 +164,13 @@ def enumerate_signatures(template: WidthsTemplate, widths: tuple[int, ...], gran
         line = sig.is_line
         # a dense line (every multiple) where cost is cheap to measure; a coarse grid for in x out convs
         points = 100000 if line else grid_points
-        cin = axis_points(widths[si], granularity, points, align) if si >= 0 else [sig.in_channels]
+        # a count that is a sum of slots (after a concatenation) reaches every multiple up to the sum
+        cin = axis_points(sum(widths[k] for k in si), granularity, points, align) if si else [sig.in_channels]
         fam["in"].update(cin)
         if line:
             fam["out"].update(cin)
         else:
-            fam["out"].update(axis_points(widths[so], granularity, points, align) if so >= 0
+            fam["out"].update(axis_points(sum(widths[k] for k in so), granularity, points, align) if so
                               else [sig.out_channels])
     out = []
     for fam in families.values():
@@ -327,8 +328,15 @@ def _options_text(cfg: Any) -> str:
     return ", ".join(f"{k}={v}" for k, v in dataclasses.asdict(options).items()) if options is not None else ""
 
 
+def _model_text(cfg: Any) -> str:
+    """The configured model in words: `fastdepth(encoder=..., ...)`, or the factory that builds it."""
+    if cfg.model.factory is not None:
+        return f"model.factory {cfg.model.factory}"
+    return f"{cfg.model.name}({_options_text(cfg)})"
+
+
 def _model_summary(cfg: Any, space: ShapeSpace | None = None) -> str:
-    return f"{cfg.model.name}({_options_text(cfg)}) {_space(cfg, space).description}"
+    return f"{_model_text(cfg)} {_space(cfg, space).description}"
 
 
 def _meta(cfg: Any, opts: BuildOptions, method: str, how: str, space: ShapeSpace | None = None,
@@ -410,7 +418,7 @@ def build_table(cfg: Any, opts: BuildOptions, out: str | Path | None = None,
 def _template(cfg: Any, space: ShapeSpace) -> WidthsTemplate:
     template = space_template(space, tuple(cfg.input_size))
     if template is None:
-        raise ConfigError(f"model: the signatures of {cfg.model.name} ({_options_text(cfg)}) could not be tied to "
+        raise ConfigError(f"model: the signatures of {_model_text(cfg)} could not be tied to "
                           f"its {space.slots} (a probe network's channel counts were ambiguous); price this "
                           f"model with resource.oracle=latency")
     return template

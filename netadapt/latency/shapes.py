@@ -14,6 +14,7 @@ import dataclasses
 from dataclasses import dataclass
 from typing import Any, Callable
 
+import numpy as np
 from torch import nn
 
 from netadapt.errors import ConfigError
@@ -75,75 +76,98 @@ def space_template(space: ShapeSpace, input_size: tuple[int, int]) -> WidthsTemp
 
 @dataclass(frozen=True)
 class WidthsTemplate:
-    """A model's signatures with each channel count tied to a `widths` index, for tracing-free prediction.
+    """A model's signatures with each channel count tied to width slots, for tracing-free prediction.
 
-    `slots[i] = (in_slot, out_slot)`: an index into widths, or -1 when the count is fixed (then the traced
-    value stands).
+    `slots[i] = (in_slots, out_slots)`: the width slots whose sum a count is (one slot; two after a channel
+    concatenation), or () when the count is fixed (then the traced value stands).
     """
 
     signatures: tuple[LayerSignature, ...]
-    slots: tuple[tuple[int, int], ...]
+    slots: tuple[tuple[tuple[int, ...], tuple[int, ...]], ...]
 
     def signatures_for(self, widths: tuple[int, ...] | list[int]) -> list[LayerSignature]:
         """The signatures of the same model built with `widths` (no tracing, no model)."""
         out = []
         for sig, (si, so) in zip(self.signatures, self.slots):
-            cin = widths[si] if si >= 0 else sig.in_channels
-            cout = widths[so] if so >= 0 else sig.out_channels
+            cin = sum(widths[k] for k in si) if si else sig.in_channels
+            cout = sum(widths[k] for k in so) if so else sig.out_channels
             groups = cin if sig.groups > 1 and sig.groups == sig.in_channels else sig.groups
             out.append(dataclasses.replace(sig, in_channels=cin, out_channels=cout, groups=groups))
         return out
 
 
-def probe_widths(widths: tuple[int, ...], avoid: set[int], below: bool = False, reverse: bool = False
+def probe_widths(widths: tuple[int, ...], avoid: set[int], below: bool = False, seed: int = 0
                  ) -> list[int] | None:
     """Distinct channel counts, one per width slot, none in `avoid` (the counts the model has anyway).
 
     Small, so a probe network is cheap to export; distinct and apart from every fixed count, so a probe's count
-    names exactly one slot. With `below`, each is under its slot's width (a network pruned to it); None when a
-    slot has none left. `reverse` hands the counts out from the last slot: a second probe, to check the first.
+    names its slot. Seed 0 hands them out in increasing order, other seeds at random (so that two probes'
+    sums of two slots are unlikely to coincide). With `below`, each is under its slot's width (a network pruned
+    to it; the narrowest slots choose first); None when a slot has none left.
     """
+    rng = np.random.default_rng(seed)
+    n = len(widths)
+    order = sorted(range(n), key=lambda i: widths[i]) if below else list(range(n))
+    limit = 5 + 4 * n + len(avoid)
     out: dict[int, int] = {}
     used = set(avoid)
-    order = range(len(widths) - 1, -1, -1) if reverse else range(len(widths))
     for i in order:
-        value = 5
-        while value in used:
-            value += 1
-        if below and value >= widths[i]:
+        pool = [v for v in range(5, widths[i] if below else limit) if v not in used]
+        if not pool:
             return None
-        out[i] = value
-        used.add(value)
-    return [out[i] for i in range(len(widths))]
+        out[i] = pool[0] if seed == 0 else int(rng.choice(pool))
+        used.add(out[i])
+    return [out[i] for i in range(n)]
 
 
-def _slots(signatures: list[LayerSignature], probe: list[int]) -> tuple[tuple[int, int], ...]:
-    index: dict[int, int] = {}
-    for i, value in enumerate(probe):
-        index.setdefault(value, i)
-    return tuple((index.get(s.in_channels, -1), index.get(s.out_channels, -1)) for s in signatures)
+def _slot_of(count: tuple[int, int, int], probes: tuple[list[int], list[int]]) -> tuple[int, ...] | None:
+    """The slots a count comes from, seen as (actual, first probe, second probe); None where it is unclear."""
+    actual, c1, c2 = count
+    if c1 == actual and c2 == actual:
+        return ()
+    first, second = probes
+    canonical: dict[tuple[int, int], int] = {}  # coupled slots carry the same counts: the first stands for all
+    for i, pair in enumerate(zip(first, second)):
+        canonical.setdefault(pair, i)
+    slots = sorted(canonical.values())
+    single = [i for i in slots if (first[i], second[i]) == (c1, c2)]
+    if single:
+        return (single[0],)
+    pairs = [(i, j) for n, i in enumerate(slots) for j in slots[n + 1:]
+             if first[i] + first[j] == c1 and second[i] + second[j] == c2]
+    return pairs[0] if len(pairs) == 1 else None
 
 
 def widths_template(build: Callable[[tuple[int, ...]], nn.Module], widths: tuple[int, ...],
                     input_size: tuple[int, int], couple: Callable[[list[int]], list[int]] = lambda w: w,
                     below: bool = False) -> WidthsTemplate | None:
-    """Record which width slot each channel count of the model comes from, or None where that is not clear.
+    """Record which width slots each channel count of the model comes from, or None where that is not clear.
 
-    The model is exported at its `widths` and at small probe widths (distinct counts, coupled by `couple`, e.g.
-    equal across a skip-add; under the widths with `below`, for a space of pruned networks); a probe's count
-    equal to probe[i] is slot i. A second, disjoint probe checks the mapping: where the template does not
-    reproduce it exactly, there is no template (a table then prices each network from its own export).
+    The model is exported at its `widths` and at two small probe widths (distinct counts, handed out in two
+    ways, coupled by `couple`, e.g. equal across a skip-add; under the widths with `below`, for a space of
+    pruned networks); a count is the slot whose probe counts it has in both, or the sum of two slots (after a
+    concatenation). A third probe checks the result: where the template does not reproduce it
+    exactly, there is no template (a table then prices each network from its own export).
     """
     actual = trace_signatures(build(tuple(widths)), input_size)
     avoid = {c for sig in actual for c in (sig.in_channels, sig.out_channels)}
-    first = probe_widths(widths, avoid, below)
-    second = probe_widths(widths, avoid, below, reverse=True)
-    if first is None or second is None:
+    probes = [probe_widths(widths, avoid, below, seed) for seed in (0, 1, 2)]
+    if any(p is None for p in probes):
         return None
-    first, second = couple(first), couple(second)
-    template = WidthsTemplate(tuple(actual), _slots(trace_signatures(build(tuple(first)), input_size), first))
+    probes = [couple(p) for p in probes]
+    first, second = (trace_signatures(build(tuple(p)), input_size) for p in probes[:2])
+    if not len(actual) == len(first) == len(second):
+        return None
+    slots = []
+    for a, b, c in zip(actual, first, second):
+        spec = [_slot_of(counts, (probes[0], probes[1])) for counts in
+                ((a.in_channels, b.in_channels, c.in_channels), (a.out_channels, b.out_channels, c.out_channels))]
+        if None in spec:
+            return None
+        slots.append(tuple(spec))
+    template = WidthsTemplate(tuple(actual), tuple(slots))
     try:
-        if template.signatures_for(second) != trace_signatures(build(tuple(second)), input_size):
+        if template.signatures_for(probes[2]) != trace_signatures(build(tuple(probes[2])), input_size):
             return None
     except (IndexError, ValueError):
         return None
