@@ -309,4 +309,4 @@ def test_the_engine_prunes_for_a_tx2_table_and_the_summary_names_it(tmp_path):
     assert summary["target"] == "tx2-gpu: tvm (estimated)" and summary["unit"] == "ms"
     assert summary["resource_before"] == pytest.approx(table.predict(trace_signatures(TinyEncoderDecoder(), (16, 16))))
     assert summary["resource_after"] <= summary["budget"] < summary["resource_before"]
-    assert summary["latency_measured_on"] == "this machine: cpu, onnxruntime, 2 threads, measured"
+    assert summary["latency_measured_on"] == "this machine: cpu, onnxruntime, 2 threads"

@@ -39,7 +39,7 @@ class LatencyOracle:
     def target(self) -> str:
         """What is timed: this machine under the configured runtime, device and threads."""
         threads = f", {self.threads} thread{'s' if self.threads != 1 else ''}" if self.device == "cpu" else ""
-        return f"this machine: {self.device}, {self.backend}{threads}, measured"
+        return f"this machine: {self.device}, {self.backend}{threads}"
 
     def measure_many(self, models: list[nn.Module]) -> list[Timing]:
         """Time several models interleaved in rounds, so drift of a shared machine touches all alike."""

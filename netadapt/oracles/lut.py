@@ -27,12 +27,19 @@ class LutOracle:
     template: WidthsTemplate | None = None
     name: str = "lut"
     unit: str = "ms"
+    make_template: Callable[[], WidthsTemplate | None] | None = field(default=None, repr=False, compare=False)
     _space_templates: dict = field(default_factory=dict, init=False, repr=False, compare=False)
 
     @property
     def target(self) -> str:
         """The device and runtime the table prices (its metadata), e.g. "tx2-gpu: tvm (estimated)"."""
         return self.table.meta.target()
+
+    def widths_template(self) -> WidthsTemplate | None:
+        """The config's template (`model.widths` slots), made on first use: pricing one model needs none."""
+        if self.template is None and self.make_template is not None:
+            self.template, self.make_template = self.make_template(), None
+        return self.template
 
     def resource(self, model: nn.Module) -> float:
         return self.table.predict(trace_signatures(model, self.input_size))
@@ -53,8 +60,9 @@ class LutOracle:
         caller), that space's template. Checked here, once per call (one export of `model`).
         """
         widths = getattr(model, "widths", None)
-        if self.template is not None and widths is not None:
-            if self.template.signatures_for(tuple(widths)) == trace_signatures(model, self.input_size):
+        template = self.widths_template() if widths is not None else None
+        if template is not None:
+            if template.signatures_for(tuple(widths)) == trace_signatures(model, self.input_size):
                 return lambda pruned: self.predict_widths(tuple(pruned.widths))
         if space is None:
             return None
@@ -69,7 +77,7 @@ class LutOracle:
 
     def predict_widths(self, widths: tuple[int, ...] | list[int]) -> float:
         """Latency of the configured model rebuilt with `widths`: no model, no tracing (microseconds)."""
-        if self.template is None:
+        if self.widths_template() is None:
             raise ConfigError("lut oracle: no widths template for this model (its builder takes no widths); "
                               "use predict_signatures or resource(model)")
         return self.table.predict(self.template.signatures_for(widths))
@@ -92,4 +100,4 @@ def load_table_for(cfg: Any) -> LatencyTable:
 @register_oracle("lut")
 def _lut(cfg) -> LutOracle:
     table = load_table_for(cfg)
-    return LutOracle(table, tuple(cfg.input_size), template=model_template(cfg))
+    return LutOracle(table, tuple(cfg.input_size), make_template=lambda: model_template(cfg))
