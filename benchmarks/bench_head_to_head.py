@@ -45,6 +45,7 @@ from netadapt.oracles.latency import LatencyOracle  # noqa: E402
 from netadapt.plugins.tasks import create_task  # noqa: E402
 from netadapt.pruning.engine import restore_pruned  # noqa: E402
 from netadapt.pruning.finetune import finetune  # noqa: E402
+from netadapt.pruning.groups import channel_groups  # noqa: E402
 from netadapt.pruning.uniform import uniformly_pruned  # noqa: E402
 from netadapt.runs.checkpoint import read_checkpoint, save_checkpoint  # noqa: E402
 from netadapt.runs.rundir import read_rows  # noqa: E402
@@ -195,6 +196,7 @@ def main() -> None:
     recipe = dataclasses.replace(cfg.netadapt.long_term, steps=args.steps)
     table = create_oracle(cfg, "lut") if cfg.resource.table else None
     metric = cfg.task.metric
+    example = torch.zeros(1, 3, *cfg.input_size)
 
     rows, models = [], []
     todo = candidates(run_dir, cfg, reference, args)
@@ -209,7 +211,8 @@ def main() -> None:
         models.append(model)
         keys = scores[0].keys()
         row = {"name": c.name, "family": c.family, "knob": c.knob, "seeds": c.seeds,
-               "predicted_ms": table.resource(model) if table is not None else None}
+               "predicted_ms": table.resource(model) if table is not None else None,
+               "widths": {g.name: g.width for g in channel_groups(model, example)}}
         for k in keys:
             values = [s[k] for s in scores]
             row[f"test_{k}"] = statistics.fmean(values)
@@ -230,6 +233,11 @@ def main() -> None:
         predicted = f"{r['predicted_ms']:.2f}" if r["predicted_ms"] is not None else "-"
         print(f"{r['name']:<44}{r['latency_ms']:>12.2f}{predicted:>10}{base['latency_ms'] / r['latency_ms']:>8.2f}x"
               f"{r[f'test_{metric}']:>9.4f}{r[f'test_{metric}_sd']:>8.4f}")
+    groups = list(rows[0]["widths"])
+    print("\nchannel group widths")
+    print(f"{'group':<22}" + "".join(f"{r['name'][:14]:>16}" for r in rows))
+    for g in groups:
+        print(f"{g:<22}" + "".join(f"{r['widths'].get(g, '-'):>16}" for r in rows))
     result = verdict(rows, metric)
     for line in result["lines"]:
         print(line)
