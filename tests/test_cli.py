@@ -63,6 +63,15 @@ def test_profile_names_the_target_a_table_prices(repo_root, capsys):
     assert "resource (lut, target tx2-gpu: tvm (estimated)): 8.928 ms" in capsys.readouterr().out
 
 
+def test_the_shipped_upconv_table_prices_the_upconv_fastdepth(repo_root, capsys):
+    assert main(["profile", f"{repo_root}/experiments/fastdepth.yaml", "--json", "--set", "model.decoder=upconv",
+                 "--set", "model.checkpoint=null",
+                 "--set", f"resource.table={repo_root}/latency_tables/fastdepth-upconv-ort-cpu-2t.csv"]) == 0
+    report = json.loads(capsys.readouterr().out)
+    assert report["target"] == "cpu: onnxruntime 1.32.0, 2 threads, measured"
+    assert 15.0 < report["resource"]["lut"] < 35.0  # the reference UpConv measured 24.5 ms in the table's validation
+
+
 def test_profile_answers_with_weights_and_macs_where_the_table_cannot_price(repo_root, capsys):
     argv = ["profile", f"{repo_root}/experiments/fastdepth-quick.yaml", "--set", "model.checkpoint=null",
             "--set", "input_size=[128, 128]"]
