@@ -43,7 +43,8 @@ def format_summary(summary: dict, out_dir: str | Path) -> str:
     if summary.get("latency_before_ms") is not None:
         lb, la = summary["latency_before_ms"], summary["latency_after_ms"]
         where = summary.get("latency_measured_on") or "this machine"
-        lines.append(f"  latency    {lb:>13.2f} ms -> {la:>13.2f} ms   ({lb / la:.2f}x, measured end to end on {where})")
+        lines.append(f"  latency    {lb:>13.2f} ms -> {la:>13.2f} ms   ({lb / la:.2f}x, measured end to end on "
+                     f"{where})")
     lines.append("  test split metrics (before -> after):")
     for key, value in summary["test_before"].items():
         lines.append(f"    {key:<8} {value:>8.4f} -> {summary['test_after'][key]:>8.4f}")

@@ -32,16 +32,13 @@ def trace_signatures(model: nn.Module, input_size: tuple[int, int], in_channels:
     """The signatures of `model` at batch 1 and `input_size`, in execution order; an op without one is an error."""
     from netadapt.latency.runtimes.onnx import export_onnx
 
-    was_training = model.training
     try:
-        data = export_onnx(model, input_size, in_channels)
+        data = export_onnx(model, input_size, in_channels)  # restores the model's training mode itself
     except ModelError:
         raise
     except Exception as err:  # an export failure is the model's: say which and what to do
         raise ModelError(f"latency signatures: {type(model).__name__} does not export to ONNX "
                          f"({str(err).splitlines()[0] if str(err) else type(err).__name__}); {_FIX}") from None
-    finally:
-        model.train(was_training)
     return graph_signatures(_optimised(data))
 
 
@@ -209,7 +206,7 @@ def _maxpool(graph: _Graph, node) -> LayerSignature:
 
 
 def graph_signatures(model) -> list[LayerSignature]:
-    """The signatures of an optimised, shape-inferred ONNX model (see `onnx_signatures`), in node order."""
+    """The signatures of an optimised, shape-inferred ONNX model (see `trace_signatures`), in node order."""
     graph = _Graph(model)
     consumed: set[int] = set()
     out: list[LayerSignature] = []

@@ -69,7 +69,8 @@ def config_space(cfg: Any) -> ShapeSpace | None:
 
 
 def space_template(space: ShapeSpace, input_size: tuple[int, int]) -> WidthsTemplate | None:
-    """The space's signatures tied to its slots (two probe exports, checked), or None where that is not clear."""
+    """The space's signatures tied to its slots (three probe exports, see `widths_template`), or None where that
+    is not clear."""
     return widths_template(space.build, space.widths, input_size, space.couple,
                            below=space.slots == "channel groups")
 
@@ -139,7 +140,7 @@ def _slot_of(count: tuple[int, int, int], probes: tuple[list[int], list[int]]) -
 
 
 def widths_template(build: Callable[[tuple[int, ...]], nn.Module], widths: tuple[int, ...],
-                    input_size: tuple[int, int], couple: Callable[[list[int]], list[int]] = lambda w: w,
+                    input_size: tuple[int, int], couple: Callable[[list[int]], list[int]] = _same,
                     below: bool = False) -> WidthsTemplate | None:
     """Record which width slots each channel count of the model comes from, or None where that is not clear.
 

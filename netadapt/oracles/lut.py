@@ -28,7 +28,7 @@ class LutOracle:
     name: str = "lut"
     unit: str = "ms"
     make_template: Callable[[], WidthsTemplate | None] | None = field(default=None, repr=False, compare=False)
-    _space_templates: dict = field(default_factory=dict, init=False, repr=False, compare=False)
+    _space_template: tuple | None = field(default=None, init=False, repr=False, compare=False)
 
     @property
     def target(self) -> str:
@@ -61,17 +61,18 @@ class LutOracle:
         """
         widths = getattr(model, "widths", None)
         template = self.widths_template() if widths is not None else None
-        if template is not None:
-            if template.signatures_for(tuple(widths)) == trace_signatures(model, self.input_size):
-                return lambda pruned: self.predict_widths(tuple(pruned.widths))
+        if template is None and space is None:
+            return None
+        actual = trace_signatures(model, self.input_size)
+        if template is not None and template.signatures_for(tuple(widths)) == actual:
+            return lambda pruned: self.predict_widths(tuple(pruned.widths))
         if space is None:
             return None
         shapes = space()
-        if id(shapes) not in self._space_templates:
-            self._space_templates[id(shapes)] = (shapes, space_template(shapes, self.input_size))
-        template = self._space_templates[id(shapes)][1]
-        if template is None or template.signatures_for(shapes.widths_of(model)) != trace_signatures(
-                model, self.input_size):
+        if self._space_template is None or self._space_template[0] is not shapes:
+            self._space_template = (shapes, space_template(shapes, self.input_size))
+        template = self._space_template[1]
+        if template is None or template.signatures_for(shapes.widths_of(model)) != actual:
             return None
         return lambda pruned: self.table.predict(template.signatures_for(shapes.widths_of(pruned)))
 
