@@ -310,3 +310,31 @@ def test_the_engine_prunes_for_a_tx2_table_and_the_summary_names_it(tmp_path):
     assert summary["resource_before"] == pytest.approx(table.predict(trace_signatures(TinyEncoderDecoder(), (16, 16))))
     assert summary["resource_after"] <= summary["budget"] < summary["resource_before"]
     assert summary["latency_measured_on"] == "this machine: cpu, onnxruntime, 2 threads"
+
+
+def test_screen_recovery_and_explore_choose_what_goes_on_to_fine_tuning():
+    from netadapt.pruning.proposal import Proposal
+
+    eng = engine(toy_config(top_k=1, screen_recovery=True, explore=1))
+    a, b, c = (Proposal(3, name, index, 8, 1.0) for index, name in enumerate(["a", "b", "c"]))
+    screened = {a: (0.80, 0.1), b: (0.75, 0.1), c: (0.70, 0.1)}
+    # Earlier iterations: fine-tuning "b" once added 0.02, then 0.07; "a" added 0.01; "c" was never fine-tuned.
+    rows = [{"iteration": 0, "group": "b", "status": "done", "screen_score": 0.70, "val_score": 0.72},
+            {"iteration": 1, "group": "b", "status": "done", "screen_score": 0.70, "val_score": 0.77},
+            {"iteration": 1, "group": "a", "status": "done", "screen_score": 0.79, "val_score": 0.80},
+            {"iteration": 1, "group": "c", "status": "screened_out", "screen_score": 0.60, "val_score": None},
+            {"iteration": 3, "group": "c", "status": "done", "screen_score": 0.1, "val_score": 0.9}]  # this one
+    assert eng._recoveries(rows, 3) == pytest.approx({"b": 0.07, "a": 0.01})
+    # b: 0.75 + 0.07 beats a: 0.80 + 0.01; c, never fine-tuned before iteration 3, is explored.
+    assert eng._to_fine_tune([a, b, c], screened, rows, 3) == {b, c}
+    plain = engine(toy_config(top_k=1))
+    assert plain._to_fine_tune([a, b, c], screened, rows, 3) == {a}
+
+
+def test_explore_fine_tunes_a_group_the_screen_would_drop(tmp_path):
+    # The same run as test_screening_fine_tunes_only_the_top_k, whose screen drops one of its two proposals:
+    # in the first iteration no group has been fine-tuned yet, so exploring fine-tunes the dropped one too.
+    engine(toy_config(max_iterations=1, initial_reduction=0.05, top_k=1, explore=1)).run(tmp_path / "run")
+    proposals = pd.read_csv(tmp_path / "run" / "proposals.csv")
+    assert list(proposals["status"]) == ["done", "done"]
+    assert proposals["screen_score"].notna().all()  # both were screened first

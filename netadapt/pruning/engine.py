@@ -372,7 +372,7 @@ class NetAdapt:
         screened: dict[Proposal, tuple[float, float]] = {}
         if self.na.top_k is not None and len(proposals) > self.na.top_k and to_run:
             screened = self._screen(current, groups, proposals)
-            keep = set(sorted(proposals, key=lambda p: screened[p][0], reverse=True)[: self.na.top_k])
+            keep = self._to_fine_tune(proposals, screened, rows, iteration)
             rows += [self._row(p, parent, "screened_out", screened[p][0], 0.0, {}, screening=screened[p])
                      for p in to_run if p not in keep]
             rd.write_proposals(rows)
@@ -422,6 +422,38 @@ class NetAdapt:
                "seconds": round(time.perf_counter() - start, 2)}
         row.update({f"val_{k}": v for k, v in payload["extra"]["metrics"].items()})
         return model, row, kept
+
+    def _recoveries(self, rows: list[dict], iteration: int) -> dict[str, float]:
+        """Per group, what the short-term fine-tune added to the screening score of the group's latest
+        fine-tuned proposal before `iteration` (its signed val metric less its screen score)."""
+        recovery: dict[str, float] = {}
+        column = f"val_{self.task.metric}"
+        for r in sorted((r for r in rows if r["iteration"] < iteration and r["status"] == "done"
+                         and r.get("screen_score") is not None and r.get(column) is not None),
+                        key=lambda r: r["iteration"]):
+            value = r[column] if self.higher_is_better else -r[column]
+            recovery[r["group"]] = float(value) - float(r["screen_score"])
+        return recovery
+
+    def _to_fine_tune(self, proposals: list[Proposal], screened: dict, rows: list[dict],
+                      iteration: int) -> set[Proposal]:
+        """The screened proposals that go on to the short-term fine-tune.
+
+        The best `top_k` by screening score, or, with `screen_recovery`, by screening score plus what fine-tuning
+        recovered for the same group last time it was measured (a group never fine-tuned gets no correction);
+        then `explore` more: the best-screened proposals of groups with no fine-tuned proposal yet in this run, so
+        that every group's recovery gets measured. A cut that costs much before fine-tuning but recovers (a narrow
+        full-resolution layer) is not screened out for ever on its first score.
+        """
+        recovery = self._recoveries(rows, iteration) if self.na.screen_recovery else {}
+        ranked = sorted(proposals, key=lambda p: (screened[p][0] + recovery.get(p.group, 0.0), -p.group_index),
+                        reverse=True)
+        keep = ranked[: self.na.top_k]
+        if self.na.explore:
+            tried = {r["group"] for r in rows if r["iteration"] < iteration and r["status"] == "done"}
+            by_screen = sorted(proposals, key=lambda p: (screened[p][0], -p.group_index), reverse=True)
+            keep += [p for p in by_screen if p not in keep and p.group not in tried][: self.na.explore]
+        return set(keep)
 
     def _best_so_far(self, path: Path, parent: str, proposals: list[Proposal]):
         """(score, group, width, group index) of the best proposal an interrupted iteration had kept."""

@@ -147,6 +147,8 @@ class NetAdaptConfig:
     selection: Literal["accuracy", "accuracy_per_resource"] = "accuracy"
     top_k: int | None = field(default=None, metadata={"min": 1})
     bn_batches: int = field(default=8, metadata={"min": 1})
+    screen_recovery: bool = False
+    explore: int = field(default=0, metadata={"min": 0})
     short_term: TrainConfig = field(default_factory=lambda: TrainConfig(steps=100, schedule="constant",
                                                                         lr=0.001))
     long_term: TrainConfig = field(default_factory=lambda: TrainConfig(steps=2000))
