@@ -164,3 +164,25 @@ def test_run_with_an_unreachable_budget(write_yaml, capsys, tmp_path):
     assert main(["run", path, "--out", str(tmp_path / "run")]) == 2
     assert capsys.readouterr().err.startswith(
         "netadapt: error: resource.budget: not reachable: the smallest network (every group at 8 channels) costs")
+
+
+def test_a_run_above_its_budget_exits_3_and_says_so(write_yaml, capsys, tmp_path, monkeypatch):
+    import netadapt.app.run
+    from netadapt.app.cli import BUDGET_NOT_MET
+
+    summary = {"oracle": "macs", "unit": "MACs", "resource_before": 100.0, "resource_after": 80.0, "budget": 75.0,
+               "budget_met": False, "stop_reason": "netadapt.max_iterations (3) reached", "iterations": 3,
+               "test_before": {"delta1": 0.8}, "test_after": {"delta1": 0.7}}
+
+    class Result:
+        pass
+
+    result = Result()
+    result.summary = summary
+    monkeypatch.setattr(netadapt.app.run, "run_experiment", lambda *args, **kwargs: result)
+    path = write_yaml("input_size: [64, 64]\n")
+    assert main(["run", path, "--out", str(tmp_path / "run")]) == BUDGET_NOT_MET == 3
+    captured = capsys.readouterr()
+    assert "BUDGET NOT MET: netadapt.max_iterations (3) reached" in captured.out
+    assert captured.err == ("netadapt: the run finished above its budget (netadapt.max_iterations (3) reached); "
+                            "exit status 3\n")

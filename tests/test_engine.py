@@ -338,3 +338,23 @@ def test_explore_fine_tunes_a_group_the_screen_would_drop(tmp_path):
     proposals = pd.read_csv(tmp_path / "run" / "proposals.csv")
     assert list(proposals["status"]) == ["done", "done"]
     assert proposals["screen_score"].notna().all()  # both were screened first
+
+
+def test_a_step_no_group_can_make_is_halved_and_the_run_reaches_its_budget(tmp_path):
+    # A 90% first step: no single group of the toy can save that much (either saves at most 87.5% of the MACs),
+    # half of it can; the old rule stopped here, at the full network.
+    cfg = toy_config(initial_reduction=0.9, decay=0.9, max_iterations=6)
+    result = engine(cfg).run(tmp_path / "run")
+    history = result.history
+    initial = result.summary["resource_before"]
+    assert history.iloc[0]["target"] == pytest.approx(initial * (1 - 0.45))  # the first step, halved once
+    assert result.summary["budget_met"] is True and result.summary["stop_reason"] == "budget met"
+    assert result.summary["resource_after"] <= result.summary["budget"]
+
+
+def test_a_run_that_ends_above_its_budget_says_why(tmp_path):
+    result = engine(toy_config(max_iterations=1, initial_reduction=0.05)).run(tmp_path / "run")
+    summary = json.loads((tmp_path / "run" / "summary.json").read_text())
+    assert summary["budget_met"] is False and result.summary["budget_met"] is False
+    assert summary["stop_reason"] == "netadapt.max_iterations (1) reached"
+    assert summary["resource_after"] > summary["budget"]

@@ -1,4 +1,5 @@
-"""The `netadapt` command line. Errors are one line on stderr; exit 2 for bad input, 1 for a failed run.
+"""The `netadapt` command line. Errors are one line on stderr; exit 2 for bad input, 1 for a failed run, 3 for a
+run that finished above its budget.
 
 SIGINT and SIGTERM stop a command cleanly (exit 128 + the signal number: 130, 143); `netadapt run` then says
 how to resume. `netadapt run` holds its run directory's lock (run.lock) while it runs.
@@ -18,7 +19,9 @@ from netadapt import __version__
 from netadapt.errors import NetadaptError
 from netadapt.interrupt import exit_code, handle_signals
 
-__all__ = ["main", "build_parser"]
+__all__ = ["main", "build_parser", "BUDGET_NOT_MET"]
+
+BUDGET_NOT_MET = 3  # `netadapt run` finished, wrote every output, but its network is above the budget
 
 
 def _add_set(parser: argparse.ArgumentParser) -> None:
@@ -169,6 +172,10 @@ def _cmd_run(args: argparse.Namespace) -> int:
         if created and out.is_dir() and not any(out.iterdir()):
             out.rmdir()  # refused before writing anything: leave no empty directory behind
     print(format_summary(result.summary, out))
+    if result.summary.get("budget_met") is False:
+        print(f"netadapt: the run finished above its budget ({result.summary['stop_reason']}); exit status "
+              f"{BUDGET_NOT_MET}", file=sys.stderr)
+        return BUDGET_NOT_MET
     return 0
 
 

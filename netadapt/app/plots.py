@@ -87,7 +87,12 @@ def plot_trajectory(run_dir: str | Path, out: str | Path | None = None) -> Path:
                 label="uniform width scaling (same fine-tune)")
     ax.scatter([summary["resource_after"]], [summary["test_after"][metric]], marker="*", s=120, color="#2f855a",
                zorder=5, label="final, long-term fine-tuned (test split)")
-    ax.axvline(summary["budget"], color="grey", ls=":", lw=1, label="budget")
+    missed = summary.get("budget_met") is False
+    ax.axvline(summary["budget"], color="#c53030" if missed else "grey", ls=":", lw=1.5 if missed else 1,
+               label="budget (not met)" if missed else "budget")
+    if missed:
+        ax.annotate("stopped above the budget", (summary["budget"], 0.02), xycoords=("data", "axes fraction"),
+                    xytext=(-4, 0), textcoords="offset points", ha="right", fontsize=7, color="#c53030")
     if summary["unit"] != "ms":
         ax.xaxis.set_major_formatter(matplotlib.ticker.EngFormatter(unit=""))
     ax.set_xlabel(f"{summary['unit']} ({summary['oracle']} oracle)")

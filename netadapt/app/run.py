@@ -40,6 +40,8 @@ def format_summary(summary: dict, out_dir: str | Path) -> str:
         f"  resource   {_fmt(before, unit):>16} -> {_fmt(after, unit):>16}   ({before / max(after, 1e-12):.2f}x, "
         f"budget {_fmt(summary['budget'], unit)})",
     ]
+    if summary.get("budget_met") is False:
+        lines.append(f"  BUDGET NOT MET: {summary.get('stop_reason', 'the run stopped above its budget')}")
     if summary.get("latency_before_ms") is not None:
         lb, la = summary["latency_before_ms"], summary["latency_after_ms"]
         where = summary.get("latency_measured_on") or "this machine"

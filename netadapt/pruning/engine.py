@@ -49,7 +49,12 @@ from netadapt.runs.config import RunConfig, dump_config
 from netadapt.runs.memory import release_freed_memory
 from netadapt.runs.rundir import RunDir, read_rows, write_rows
 
-__all__ = ["Proposal", "ProposalOutcome", "NetAdaptResult", "NetAdapt", "score_proposal", "selection_key",
+# When no group can make an iteration's step, the step is halved up to this many times (to 1/16) before the run
+# stops: a sixteenth of the flagship's first step is 0.16% of the network, below the latency table's per-entry
+# error and any measurement's resolution, so a smaller step would be steered by noise (docs/netadapt.md).
+MAX_HALVINGS = 4
+
+__all__ = ["MAX_HALVINGS", "Proposal", "ProposalOutcome", "NetAdaptResult", "NetAdapt", "score_proposal", "selection_key",
            "state_hash", "restore_pruned", "reestimate_batchnorm"]
 
 
@@ -284,18 +289,25 @@ class NetAdapt:
         current = self._load_iteration(rd, reference, prune_history)
         bar = tqdm(total=self.na.max_iterations, initial=len(history), desc="netadapt", disable=not self.progress,
                    dynamic_ncols=True)
+        stop = f"netadapt.max_iterations ({self.na.max_iterations}) reached"
         try:
-            for iteration in range(len(history), self.na.max_iterations):
+            for iteration in range(len(history), self.na.max_iterations + 1):
                 # The kept proposal's resource was measured when it was proposed; measure only the reference.
                 resource = float(history[-1]["resource"]) if history else initial
                 if resource <= budget:
+                    stop = "budget met"
+                    break
+                if iteration == self.na.max_iterations:
                     break
                 # The current network's val score is already known: the reference's, or the kept proposal's.
                 metric = history[-1][f"val_{self.task.metric}"] if history else reference_test["val"][self.task.metric]
                 row = self._iteration(rd, current, iteration, schedule.target(iteration, resource), resource,
                                       float(metric))
                 if row is None:
-                    self._log(f"iteration {iteration}: no group can meet the target; stopping")
+                    stop = (f"no group can meet iteration {iteration}'s step, even halved {MAX_HALVINGS} times "
+                            f"(to {(resource - schedule.target(iteration, resource)) / 2 ** MAX_HALVINGS:.4g} "
+                            f"{self.oracle.unit})")
+                    self._log(f"iteration {iteration}: {stop}; stopping")
                     break
                 current, row, kept = row
                 release_freed_memory()  # the iteration's proposals are gone: hand their heap pages back
@@ -312,7 +324,9 @@ class NetAdapt:
         finally:
             bar.close()
             self._close_executor()  # before the final fine-tune and latency timing, which run here
-        summary = self._finish(rd, reference, current, prune_history, initial, budget, reference_test)
+        reached = float(history[-1]["resource"]) if history else initial
+        summary = self._finish(rd, reference, current, prune_history, initial, budget, reference_test,
+                               "budget met" if reached <= budget else stop)
         return NetAdaptResult(model=current, widths=self._widths(current), history=pd.DataFrame(rd.history()),
                               summary=summary)
 
@@ -362,6 +376,15 @@ class NetAdapt:
         start = time.perf_counter()
         groups = channel_groups(current, self.example.to(self.device))
         proposals = self._propose(current, groups, iteration, target)
+        step = resource - target
+        for halving in range(1, MAX_HALVINGS + 1):
+            if proposals:
+                break
+            target = resource - step / 2 ** halving
+            proposals = self._propose(current, groups, iteration, target)
+            if proposals:
+                self._log(f"iteration {iteration}: no group can save {step:.4g} {self.oracle.unit}; step halved "
+                          f"to {step / 2 ** halving:.4g} {self.oracle.unit}")
         if not proposals:
             return None
         parent = state_hash(current)
@@ -511,7 +534,7 @@ class NetAdapt:
         return {g.name: g.width for g in channel_groups(model, self.example.to(self.device))}
 
     def _finish(self, rd: RunDir, reference: nn.Module, current: nn.Module, prune_history: list, initial: float,
-                budget: float, reference_test: dict) -> dict:
+                budget: float, reference_test: dict, stop: str) -> dict:
         final_path = rd.file("final.pt")
         if final_path.is_file() and read_checkpoint(final_path)["extra"].get("prune_history") == prune_history:
             current.load_state_dict(read_checkpoint(final_path)["state_dict"])
@@ -540,6 +563,7 @@ class NetAdapt:
         summary = {
             "oracle": self.oracle.name, "unit": self.oracle.unit, "target": oracle_target(self.oracle),
             "resource_before": initial, "resource_after": self._resource(current), "budget": budget,
+            "budget_met": stop == "budget met", "stop_reason": stop,
             "iterations": len(prune_history), "metric": self.task.metric,
             "test_before": reference_test["test"], "test_after": final_test,
             "val_before": reference_test["val"], "uniform_baseline": baseline,
