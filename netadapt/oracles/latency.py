@@ -8,8 +8,9 @@ is what decides whether a 2.5% NetAdapt step is resolvable.
 
 from __future__ import annotations
 
+import copy
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, Callable
 
 from torch import nn
 
@@ -53,6 +54,18 @@ class LatencyOracle:
         shapes = [[(1, 3, *self.input_size)]] * len(models)
         return time_torch_models(models, shapes, self.threads, self.device, self.warmup, self.repeats,
                                  self.rounds)
+
+    def block_timer(self, model: nn.Module) -> Callable[[int], float]:
+        """`block(calls)`: the median ms of `calls` calls of `model`, warmed up once; what a paired comparison
+        (netadapt.latency.paired) times round by round."""
+        if self.backend == "onnxruntime":
+            from netadapt.latency.runtimes.onnx import export_onnx, onnx_block_timer
+
+            return onnx_block_timer(export_onnx(model, self.input_size), self.threads, self.device, self.warmup)
+        from netadapt.latency.runtimes.torch import torch_block_timer
+
+        return torch_block_timer(copy.deepcopy(model), (1, 3, *self.input_size), self.threads, self.device,
+                                 self.warmup)
 
     def measure(self, model: nn.Module) -> Timing:
         return self.measure_many([model])[0]

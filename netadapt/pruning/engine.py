@@ -25,6 +25,7 @@ from tqdm.auto import tqdm
 from netadapt.complexity import count_complexity
 from netadapt.errors import ConfigError, RunError
 from netadapt.io import write_json_atomic
+from netadapt.latency.paired import PairedRule, PairedSampler
 from netadapt.latency.runtimes.onnx import export_onnx_file
 from netadapt.oracles.latency import LatencyOracle
 from netadapt.plugins.executors import create_executor
@@ -40,7 +41,7 @@ from netadapt.pruning.proposal import (
     evaluate_proposal,
 )
 from netadapt.pruning.schedule import ReductionSchedule
-from netadapt.pruning.search import search_width
+from netadapt.pruning.search import search_width, search_width_paired
 from netadapt.pruning.shapes import group_space
 from netadapt.pruning.uniform import uniformly_pruned
 from netadapt.runs.budget import parse_budget
@@ -161,6 +162,10 @@ class NetAdapt:
         self.example = example_inputs if example_inputs is not None else torch.randn(1, 3, *config.input_size)
         self.higher_is_better = getattr(task, "higher_is_better", {}).get(task.metric, True)
         self._shape_space = None  # the reference's channel-group shape space, made when a lut oracle needs it
+        # A measured oracle (one that times blocks of calls) is asked paired questions, never absolute ones.
+        r = config.resource
+        self._paired = (PairedRule(r.confidence, r.min_rounds, r.max_rounds, r.round_calls)
+                        if hasattr(oracle, "block_timer") else None)
         self._log: Callable[[str], None] = (lambda msg: tqdm.write(msg)) if progress else (lambda msg: None)
 
     # ----- resources and budget -------------------------------------------------------------------------------
@@ -225,14 +230,34 @@ class NetAdapt:
 
         return pricer_for(model, space=space)
 
-    def _propose(self, model: nn.Module, groups: list[ChannelGroup], iteration: int, target: float) -> list[Proposal]:
-        price = self._pricer(model) or self._resource
+    def _propose(self, model: nn.Module, groups: list[ChannelGroup], iteration: int, target: float,
+                 resource: float, sampler: PairedSampler | None = None) -> list[Proposal]:
+        """For each group, the largest width whose copy of `model` (at `resource`) gets to `target`: priced by
+        the oracle, or, on a measured oracle, measured paired with `model` by `sampler`."""
+        price = None if sampler is not None else (self._pricer(model) or self._resource)
         proposals = []
         for index, group in enumerate(groups):
-            choice = search_width(model, group, target, price, self.na.granularity, self.na.min_channels)
+            if sampler is not None:
+                choice = search_width_paired(model, group, (resource - target) / resource, sampler, resource,
+                                             self.na.granularity, self.na.min_channels)
+            else:
+                choice = search_width(model, group, target, price, self.na.granularity, self.na.min_channels)
             if choice is not None:
                 proposals.append(Proposal(iteration, group.name, index, choice.width, choice.resource))
         return proposals
+
+    def _sampler(self, parent: nn.Module) -> PairedSampler:
+        """Paired comparisons against `parent`, timed in this sitting."""
+        cpu = copy.deepcopy(parent).cpu().eval()
+        return PairedSampler(self.oracle.block_timer(cpu), lambda m: self.oracle.block_timer(m.cpu().eval()),
+                             self._paired)
+
+    def _remeasure(self, sampler: PairedSampler, current: nn.Module, initial: float, budget: float):
+        """The current network's latency re-measured now, paired with the reference, and whether it is within the
+        budget (the sequential test asks: does it save at least 1 - budget / initial of the reference?)."""
+        key = tuple(self._widths(current).values())
+        check = sampler.saving(lambda: copy.deepcopy(current), key, 1 - budget / initial)
+        return initial * (1 - check.mean), check
 
     def _jobs(self, parent: nn.Module, groups: list[ChannelGroup], proposals: list[Proposal]):
         """The proposals as executor jobs, and what they share; a remote executor gets a CPU copy of the parent
@@ -290,11 +315,19 @@ class NetAdapt:
         bar = tqdm(total=self.na.max_iterations, initial=len(history), desc="netadapt", disable=not self.progress,
                    dynamic_ncols=True)
         stop = f"netadapt.max_iterations ({self.na.max_iterations}) reached"
+        checker = self._sampler(reference) if self._paired is not None else None
+        resource = initial
         try:
             for iteration in range(len(history), self.na.max_iterations + 1):
-                # The kept proposal's resource was measured when it was proposed; measure only the reference.
-                resource = float(history[-1]["resource"]) if history else initial
-                if resource <= budget:
+                if checker is not None and history:
+                    # Measured: the current network again, paired with the reference, in this sitting.
+                    resource, check = self._remeasure(checker, current, initial, budget)
+                    within = check.meets
+                else:
+                    # Priced: the kept proposal's resource is the current network's.
+                    resource = float(history[-1]["resource"]) if history else initial
+                    within = resource <= budget
+                if within:
                     stop = "budget met"
                     break
                 if iteration == self.na.max_iterations:
@@ -324,9 +357,8 @@ class NetAdapt:
         finally:
             bar.close()
             self._close_executor()  # before the final fine-tune and latency timing, which run here
-        reached = float(history[-1]["resource"]) if history else initial
-        summary = self._finish(rd, reference, current, prune_history, initial, budget, reference_test,
-                               "budget met" if reached <= budget else stop)
+        summary = self._finish(rd, reference, current, prune_history, initial, budget, reference_test, stop,
+                               resource if checker is not None else None)
         return NetAdaptResult(model=current, widths=self._widths(current), history=pd.DataFrame(rd.history()),
                               summary=summary)
 
@@ -375,18 +407,20 @@ class NetAdapt:
                    current_metric: float):
         start = time.perf_counter()
         groups = channel_groups(current, self.example.to(self.device))
-        proposals = self._propose(current, groups, iteration, target)
+        sampler = self._sampler(current) if self._paired is not None else None
+        proposals = self._propose(current, groups, iteration, target, resource, sampler)
         step = resource - target
         for halving in range(1, MAX_HALVINGS + 1):
             if proposals:
                 break
             target = resource - step / 2 ** halving
-            proposals = self._propose(current, groups, iteration, target)
+            proposals = self._propose(current, groups, iteration, target, resource, sampler)
             if proposals:
                 self._log(f"iteration {iteration}: no group can save {step:.4g} {self.oracle.unit}; step halved "
                           f"to {step / 2 ** halving:.4g} {self.oracle.unit}")
         if not proposals:
             return None
+        search = time.perf_counter() - start
         parent = state_hash(current)
         rows = rd.proposals()
         done = {(r["group"], int(r["width"])): r for r in rows
@@ -444,6 +478,8 @@ class NetAdapt:
                "resource": chosen.resource, "target": target, "score": payload["extra"]["score"],
                "seconds": round(time.perf_counter() - start, 2)}
         row.update({f"val_{k}": v for k, v in payload["extra"]["metrics"].items()})
+        if sampler is not None:  # what the paired width search cost
+            row.update(parent_resource=resource, timed_rounds=sampler.rounds_timed, search_seconds=round(search, 2))
         return model, row, kept
 
     def _recoveries(self, rows: list[dict], iteration: int) -> dict[str, float]:
@@ -534,7 +570,9 @@ class NetAdapt:
         return {g.name: g.width for g in channel_groups(model, self.example.to(self.device))}
 
     def _finish(self, rd: RunDir, reference: nn.Module, current: nn.Module, prune_history: list, initial: float,
-                budget: float, reference_test: dict, stop: str) -> dict:
+                budget: float, reference_test: dict, stop: str, measured: float | None = None) -> dict:
+        """The long-term fine-tune, the outputs and summary.json. `measured`: on a measured oracle, the final
+        network's latency as the last paired check against the reference estimated it (else the oracle prices it)."""
         final_path = rd.file("final.pt")
         if final_path.is_file() and read_checkpoint(final_path)["extra"].get("prune_history") == prune_history:
             current.load_state_dict(read_checkpoint(final_path)["state_dict"])
@@ -562,7 +600,7 @@ class NetAdapt:
         latency = self._measured_latency(reference, current)
         summary = {
             "oracle": self.oracle.name, "unit": self.oracle.unit, "target": oracle_target(self.oracle),
-            "resource_before": initial, "resource_after": self._resource(current), "budget": budget,
+            "resource_before": initial, "resource_after": measured if measured is not None else self._resource(current), "budget": budget,
             "budget_met": stop == "budget met", "stop_reason": stop,
             "iterations": len(prune_history), "metric": self.task.metric,
             "test_before": reference_test["test"], "test_after": final_test,

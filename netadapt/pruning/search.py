@@ -7,9 +7,10 @@ from typing import Callable
 
 from torch import nn
 
+from netadapt.latency.paired import PairedSampler, PairedSaving
 from netadapt.pruning.groups import ChannelGroup, pruned_copy
 
-__all__ = ["WidthChoice", "candidate_widths", "search_width"]
+__all__ = ["WidthChoice", "candidate_widths", "search_width", "search_width_paired"]
 
 
 @dataclass(frozen=True)
@@ -43,14 +44,44 @@ def search_width(model: nn.Module, group: ChannelGroup, target: float, resource:
             cache[w] = resource(pruned_copy(model, group, w))
         return cache[w]
 
-    smallest = widths[-1]
-    if cost(smallest) > target:
+    width = _largest_meeting(widths, lambda w: cost(w) <= target)
+    if width is None:
+        return None
+    return WidthChoice(group=group.name, width=width, resource=cost(width), evaluations=len(cache))
+
+
+def search_width_paired(model: nn.Module, group: ChannelGroup, required: float, sampler: PairedSampler,
+                        parent_resource: float, granularity: int, min_channels: int) -> WidthChoice | None:
+    """The same binary search on a measured oracle: a width meets the step when its copy saves at least `required`
+    (a fraction) of the parent's latency, measured paired with the parent by `sampler`. The choice's resource is
+    `parent_resource` less the measured saving."""
+    widths = candidate_widths(group.width, granularity, min_channels)
+    if not widths:
+        return None
+    verdicts: dict[int, PairedSaving] = {}
+
+    def meets(w: int) -> bool:
+        if w not in verdicts:
+            verdicts[w] = sampler.saving(lambda: pruned_copy(model, group, w), (group.name, w), required)
+        return verdicts[w].meets
+
+    width = _largest_meeting(widths, meets)
+    if width is None:
+        return None
+    return WidthChoice(group=group.name, width=width, resource=parent_resource * (1 - verdicts[width].mean),
+                       evaluations=len(verdicts))
+
+
+def _largest_meeting(widths: list[int], meets: Callable[[int], bool]) -> int | None:
+    """The largest of `widths` (largest first) that meets, by binary search, assuming smaller widths meet more;
+    None if even the smallest misses."""
+    if not meets(widths[-1]):
         return None
     lo, hi = 0, len(widths) - 1  # widths[hi] meets the target; find the smallest index (largest width) that does
     while lo < hi:
         mid = (lo + hi) // 2
-        if cost(widths[mid]) <= target:
+        if meets(widths[mid]):
             hi = mid
         else:
             lo = mid + 1
-    return WidthChoice(group=group.name, width=widths[lo], resource=cost(widths[lo]), evaluations=len(cache))
+    return widths[lo]

@@ -79,11 +79,23 @@ class ResourceConfig:
     budget: float | str = 0.5
     warmup: int = field(default=10, metadata={"min": 0})
     repeats: int = field(default=60, metadata={"min": 1})
+    confidence: float = 0.9
+    min_rounds: int = field(default=3, metadata={"min": 2})
+    max_rounds: int = field(default=10, metadata={"min": 2})
+    round_calls: int = field(default=10, metadata={"min": 1})
 
     def __post_init__(self):
+        from netadapt.latency.paired import CONFIDENCES
         from netadapt.runs.budget import parse_budget
 
         parse_budget(self.budget)  # raises ConfigError naming resource.budget
+        if self.confidence not in CONFIDENCES:
+            raise ConfigError(f"resource.confidence: {self.confidence} is not one of "
+                              f"{', '.join(str(c) for c in CONFIDENCES)} (the paired latency test's one-sided "
+                              f"confidence)")
+        if self.max_rounds < self.min_rounds:
+            raise ConfigError(f"resource.max_rounds: {self.max_rounds} is below resource.min_rounds "
+                              f"({self.min_rounds}); raise it")
 
 
 @dataclass(frozen=True)

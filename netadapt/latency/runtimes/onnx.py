@@ -148,3 +148,10 @@ def time_onnx_models(models: list[bytes], threads: int, device: str = "cpu", war
     """
     return time_models(models, threads, ort_providers(device), warmup=warmup, repeats=repeats, rounds=rounds,
                        clock=clock)
+
+
+def onnx_block_timer(model: bytes, threads: int, device: str = "cpu", warmup: int = 5):
+    """A paired comparison's block timer for an ONNX model: `block(calls)` -> median wall ms of `calls` calls."""
+    from netadapt.latency.runtimes.ort_timer import block_timer, make_session
+
+    return block_timer(make_session(model, threads, ort_providers(device)), warmup=warmup)

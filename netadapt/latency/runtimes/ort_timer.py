@@ -27,7 +27,7 @@ from dataclasses import dataclass
 import numpy as np
 import onnxruntime as ort
 
-__all__ = ["Timing", "make_session", "random_feed", "sample_sessions", "time_sessions", "summarize",
+__all__ = ["Timing", "make_session", "random_feed", "sample_sessions", "block_timer", "time_sessions", "summarize",
            "kernel_samples", "time_models", "measure_bundle", "RESULT_FIELDS", "CLOCKS", "EXCLUDED_KERNELS"]
 
 CLOCKS = ("wall", "kernel")
@@ -113,6 +113,26 @@ def sample_sessions(sessions: list[ort.InferenceSession], warmup: int = 5, repea
                 calls[i] += 1
             samples[i].append(block)
     return samples, timed
+
+
+def block_timer(session: ort.InferenceSession, warmup: int = 5, block_warmup: int = 2):
+    """A function timing `calls` wall-clock calls of `session` (after `block_warmup` untimed ones), returning their
+    median in ms: one block of a paired comparison (netadapt.latency.paired)."""
+    feed = random_feed(session)
+    for _ in range(warmup):
+        session.run(None, feed)
+
+    def block(calls: int) -> float:
+        for _ in range(block_warmup):
+            session.run(None, feed)
+        samples = []
+        for _ in range(calls):
+            start = time.perf_counter_ns()
+            session.run(None, feed)
+            samples.append((time.perf_counter_ns() - start) / 1e6)
+        return float(np.median(samples))
+
+    return block
 
 
 def time_sessions(sessions: list[ort.InferenceSession], warmup: int = 5, repeats: int = 50, rounds: int = 5,

@@ -7,6 +7,7 @@ synchronised, since kernel launches return before the work is done.
 
 from __future__ import annotations
 
+import statistics
 import time
 
 import torch
@@ -93,3 +94,22 @@ def time_torch_models(modules: list[nn.Module], input_shapes: list[list[tuple[in
                 for _ in range(count):
                     out.append(_timed_call(module, inputs, dev))
     return [summarize(s) for s in samples]
+
+
+def torch_block_timer(module: nn.Module, input_shape: tuple[int, ...], threads: int, device: str = "cpu",
+                      warmup: int = 5):
+    """A paired comparison's block timer for an eval-mode module: `block(calls)` -> median ms of `calls` calls."""
+    dev = resolve_device(device)
+    torch.set_num_threads(threads)
+    module = module.eval().to(dev)
+    inputs = [torch.randn(*input_shape, generator=torch.Generator().manual_seed(0)).to(dev)]
+    with torch.inference_mode():
+        for _ in range(warmup):
+            module(*inputs)
+
+    def block(calls: int) -> float:
+        with torch.inference_mode():
+            module(*inputs)
+            return statistics.median(_timed_call(module, inputs, dev) for _ in range(calls))
+
+    return block

@@ -1,0 +1,121 @@
+"""The paired, sequential latency test: the decision rule, and a width search a noisy, drifting machine cannot steer."""
+
+import math
+import random
+
+import pytest
+import torch
+from toys import TinyEncoderDecoder, ToyTask
+
+from netadapt.errors import ConfigError
+from netadapt.latency.paired import PairedRule, PairedSampler, decide, t_quantile
+from netadapt.pruning.engine import NetAdapt
+from netadapt.runs.config import config_from_dict
+
+EXAMPLE = torch.randn(1, 3, 16, 16)
+
+
+def test_the_t_bound_decides_meets_misses_or_asks_for_more():
+    rule = PairedRule(confidence=0.9, min_rounds=3, max_rounds=6)
+    assert t_quantile(0.9, 2) == 1.886 and t_quantile(0.95, 100) == 1.645
+    assert decide([0.10, 0.11], 0.05, rule) is None  # fewer than min_rounds
+    # mean 0.10, sd 0.01, se 0.00577, bound 1.886 * se = 0.0109: 0.10 - 0.0109 >= 0.08
+    verdict = decide([0.09, 0.10, 0.11], 0.08, rule)
+    assert verdict.meets and verdict.resolved and verdict.rounds == 3
+    assert verdict.bound == pytest.approx(1.886 * 0.01 / math.sqrt(3))
+    assert not decide([0.09, 0.10, 0.11], 0.12, rule).meets  # 0.10 + 0.0109 < 0.12
+    assert decide([0.09, 0.10, 0.11], 0.105, rule) is None  # within the bound: more rounds
+    # max_rounds ran out: the mean decides, marked unresolved
+    verdict = decide([0.05, 0.15, 0.05, 0.15, 0.05, 0.15], 0.099, rule)
+    assert verdict.meets and not verdict.resolved and verdict.rounds == 6
+
+
+def test_rounds_are_kept_per_shape_and_reused_for_another_step():
+    calls = []
+
+    def timer_for(model):
+        calls.append(model)
+        return lambda n: 8.0
+
+    sampler = PairedSampler(lambda n: 10.0, timer_for, PairedRule(min_rounds=3, max_rounds=5))
+    assert sampler.saving(lambda: "small", "small", 0.1).meets  # saves 20%, exactly, every round
+    assert sampler.rounds_timed == 3 and calls == ["small"]
+    assert not sampler.saving(lambda: "small", "small", 0.3).meets  # same rounds, another question
+    assert sampler.rounds_timed == 3 and calls == ["small"]
+
+
+def test_a_bad_confidence_is_refused_in_one_line():
+    with pytest.raises(ConfigError, match=r"^resource.confidence: 0.7 is not one of 0.8, 0.9, 0.95, 0.99"):
+        config_from_dict({"resource": {"confidence": 0.7}})
+
+
+class NoisyMachine:
+    """A toy measured oracle: latency 0.1 ms per conv output channel, read on a machine that drifts slowly (up to
+    +-30% over a few hundred readings) and whose every reading is off by `noise` (relative, Gaussian)."""
+
+    name, unit = "latency", "ms"
+
+    def __init__(self, noise: float, drift: float, seed: int = 0):
+        self.noise, self.drift = noise, drift
+        self.rng = random.Random(seed)
+        self.readings = 0
+
+    @staticmethod
+    def true_ms(model) -> float:
+        return 0.1 * sum(m.out_channels for m in model.modules() if isinstance(m, torch.nn.Conv2d))
+
+    def _reading(self, ms: float) -> float:
+        self.readings += 1
+        return ms * (1 + self.drift * math.sin(self.readings / 150)) * (1 + self.rng.gauss(0, self.noise))
+
+    def resource(self, model) -> float:
+        return self._reading(self.true_ms(model))
+
+    def block_timer(self, model):
+        ms = self.true_ms(model)
+        return lambda calls: self._reading(ms)
+
+
+class AbsoluteReadings(NoisyMachine):
+    """The same machine asked the old way: one absolute reading per network, no pairing."""
+
+    block_timer = None
+
+
+def _run(oracle, tmp_path, name):
+    cfg = config_from_dict({
+        "input_size": [32, 32], "device": "cpu", "pretrain": {"steps": 0},
+        "resource": {"budget": 0.65, "confidence": 0.99, "min_rounds": 3, "max_rounds": 400, "round_calls": 1},
+        "netadapt": {"granularity": 4, "min_channels": 4, "initial_reduction": 0.0775, "decay": 1.0,
+                     "max_iterations": 6, "short_term": {"steps": 1, "batch_size": 8, "lr": 0.01},
+                     "long_term": {"steps": 1, "batch_size": 8}}})
+    if getattr(oracle, "block_timer", None) is None:
+        oracle = _Priced(oracle)
+    torch.manual_seed(0)
+    engine = NetAdapt(TinyEncoderDecoder(), ToyTask(), oracle, cfg, progress=False, example_inputs=EXAMPLE)
+    return engine.run(tmp_path / name)
+
+
+class _Priced:
+    """Hides `block_timer`, so the engine prices each network by one reading."""
+
+    def __init__(self, oracle):
+        self._oracle = oracle
+        self.name, self.unit = oracle.name, oracle.unit
+
+    def resource(self, model):
+        return self._oracle.resource(model)
+
+
+def test_a_noisy_drifting_machine_yields_the_noiseless_widths_with_the_paired_search(tmp_path):
+    # Every reading is off by 5% (sd), more than half the 7.75% step, and the machine drifts by up to 30%.
+    clean = _run(NoisyMachine(noise=0.0, drift=0.0), tmp_path, "clean")
+    noisy = _run(NoisyMachine(noise=0.05, drift=0.3, seed=1), tmp_path, "noisy")
+    assert len(clean.history) >= 3
+    assert list(noisy.history["widths"]) == list(clean.history["widths"])
+    assert noisy.summary["budget_met"] is True and clean.summary["budget_met"] is True
+    # The paired search re-measured each parent and says what it cost.
+    assert (noisy.history["timed_rounds"] > 0).all() and "parent_resource" in noisy.history
+    # Asked the old way (one absolute reading each), the same machine steers the search elsewhere.
+    absolute = _run(AbsoluteReadings(noise=0.05, drift=0.3, seed=1), tmp_path, "absolute")
+    assert list(absolute.history["widths"]) != list(clean.history["widths"])
