@@ -85,7 +85,7 @@ class AbsoluteReadings(NoisyMachine):
 def _run(oracle, tmp_path, name):
     cfg = config_from_dict({
         "input_size": [32, 32], "device": "cpu", "pretrain": {"steps": 0},
-        "resource": {"budget": 0.65, "confidence": 0.99, "min_rounds": 3, "max_rounds": 400, "round_calls": 1},
+        "resource": {"budget": 0.65, "confidence": 0.99, "min_rounds": 5, "max_rounds": 400, "round_calls": 1},
         "netadapt": {"granularity": 4, "min_channels": 4, "initial_reduction": 0.0775, "decay": 1.0,
                      "max_iterations": 6, "short_term": {"steps": 1, "batch_size": 8, "lr": 0.01},
                      "long_term": {"steps": 1, "batch_size": 8}}})

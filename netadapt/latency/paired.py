@@ -8,7 +8,10 @@ candidate, back to back (the order alternating between rounds), and keeps the re
 
 Rounds go on until a one-sided Student t bound at `confidence` resolves the question: the candidate meets a
 required saving f when mean - t * se >= f, misses it when mean + t * se < f, at least `min_rounds` and at most
-`max_rounds` rounds (then the mean decides, and the answer is marked unresolved). Each candidate's rounds are kept
+`max_rounds` rounds (then the mean decides, and the answer is marked unresolved). The bound is checked after every
+round, so the test peeks; with three rounds a sample's spread is often small by chance and a wrong verdict comes
+out resolved, hence at least five (a toy machine with 5% noise per reading chose a wrong width at three, the same
+widths as a noiseless one at five: tests/test_paired.py). Each candidate's rounds are kept
 per shape, so a second question about the same shape (another step, a resumed search) reuses them and adds only
 what it needs.
 """
@@ -51,8 +54,8 @@ class PairedRule:
     """How a candidate's saving is resolved: `round_calls` timed calls per network and round."""
 
     confidence: float = 0.9
-    min_rounds: int = 3
-    max_rounds: int = 10
+    min_rounds: int = 5
+    max_rounds: int = 12
     round_calls: int = 10
 
     def __post_init__(self):

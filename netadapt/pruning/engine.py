@@ -28,6 +28,7 @@ from netadapt.io import write_json_atomic
 from netadapt.latency.paired import PairedRule, PairedSampler
 from netadapt.latency.runtimes.onnx import export_onnx_file
 from netadapt.oracles.latency import LatencyOracle
+from netadapt.oracles.macs import MacsOracle
 from netadapt.plugins.executors import create_executor
 from netadapt.plugins.oracles import oracle_target
 from netadapt.pruning.finetune import finetune, resolve_device
@@ -165,7 +166,8 @@ class NetAdapt:
         # A measured oracle (one that times blocks of calls) is asked paired questions, never absolute ones.
         r = config.resource
         self._paired = (PairedRule(r.confidence, r.min_rounds, r.max_rounds, r.round_calls)
-                        if hasattr(oracle, "block_timer") else None)
+                        if getattr(oracle, "block_timer", None) is not None else None)
+        self._macs = MacsOracle(tuple(config.input_size))  # where the paired width search starts
         self._log: Callable[[str], None] = (lambda msg: tqdm.write(msg)) if progress else (lambda msg: None)
 
     # ----- resources and budget -------------------------------------------------------------------------------
@@ -235,11 +237,15 @@ class NetAdapt:
         """For each group, the largest width whose copy of `model` (at `resource`) gets to `target`: priced by
         the oracle, or, on a measured oracle, measured paired with `model` by `sampler`."""
         price = None if sampler is not None else (self._pricer(model) or self._resource)
+        macs = self._macs.resource(model) if sampler is not None else None
         proposals = []
         for index, group in enumerate(groups):
             if sampler is not None:
-                choice = search_width_paired(model, group, (resource - target) / resource, sampler, resource,
-                                             self.na.granularity, self.na.min_channels)
+                required = (resource - target) / resource
+                hint = search_width(model, group, macs * (1 - required), self._macs.resource, self.na.granularity,
+                                    self.na.min_channels)
+                choice = search_width_paired(model, group, required, sampler, resource, self.na.granularity,
+                                             self.na.min_channels, hint.width if hint is not None else None)
             else:
                 choice = search_width(model, group, target, price, self.na.granularity, self.na.min_channels)
             if choice is not None:

@@ -80,8 +80,8 @@ class ResourceConfig:
     warmup: int = field(default=10, metadata={"min": 0})
     repeats: int = field(default=60, metadata={"min": 1})
     confidence: float = 0.9
-    min_rounds: int = field(default=3, metadata={"min": 2})
-    max_rounds: int = field(default=10, metadata={"min": 2})
+    min_rounds: int = field(default=5, metadata={"min": 2})
+    max_rounds: int = field(default=12, metadata={"min": 2})
     round_calls: int = field(default=10, metadata={"min": 1})
 
     def __post_init__(self):
