@@ -96,7 +96,7 @@ class ChannelMean(nn.Module):
 def test_channel_mixing_ops_are_refused(model, op):
     with pytest.raises(UnsupportedOpError) as err:
         channel_groups(model, X)
-    assert str(err.value).startswith(f"channel groups: op {op} may mix channels")
+    assert str(err.value).startswith(f"channel groups: op {op} (after layer 'conv') may mix channels")
     assert f"register_channel_rule('{op}', 'elementwise')" in str(err.value)
 
 

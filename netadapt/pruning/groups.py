@@ -10,13 +10,16 @@ or have a rule registered with `register_channel_rule`.
 from __future__ import annotations
 
 import copy
+import math
 from dataclasses import dataclass
 from typing import Any, Callable, Iterable, Sequence
 
 import torch
 import torch_pruning as tp
 from torch import nn
+from torch.overrides import TorchFunctionMode
 from torch_pruning import ops
+from torch_pruning.dependency import graph as tp_graph
 
 from netadapt.errors import ModelError
 
@@ -66,12 +69,91 @@ def _pads_spatial_dims_only(grad_fn) -> bool:
     return pad is not None and len(pad) <= 4
 
 
+# What the analysis saw each op do, recorded while Torch-Pruning traces the model: for the tensor an op returned
+# (keyed by its grad_fn), the shapes and strides of its first tensor argument and of its result, and for a
+# concatenation the sizes of its inputs along the concatenated dim. Views and reshapes save too little on their
+# grad_fn to tell whether they keep the channel axis; these records can.
+@dataclass(frozen=True)
+class OpRecord:
+    op: str
+    in_shape: tuple[int, ...] | None
+    in_stride: tuple[int, ...] | None
+    out_shape: tuple[int, ...]
+    out_stride: tuple[int, ...]
+    cat_sizes: tuple[int, ...] | None = None
+    cat_dim: int | None = None
+    arg_channels: tuple[int | None, ...] = ()  # dim 1 of each tensor argument (None below 2 dims)
+
+
+_RECORDS: dict[Any, OpRecord] = {}
+
+# Normalisation layers that act on each channel (or, for GroupNorm, each group of whole channels, which
+# Torch-Pruning's GroupNorm rule keeps whole) but are built from several autograd ops: the reshapes inside them
+# fold batch into channels and are not the model's own. grad_fn -> the layer whose forward made it.
+_CHANNELWISE_LAYERS = (nn.modules.instancenorm._InstanceNorm, nn.GroupNorm, nn.modules.batchnorm._BatchNorm)
+_INSIDE: dict[Any, str] = {}
+
+
+def _mark_inside(name: str):
+    def hook(module, inputs, output):
+        start = getattr(output, "grad_fn", None)
+        stops = {t.grad_fn for t in inputs if isinstance(t, torch.Tensor) and t.grad_fn is not None}
+        stack, seen = [start] if start is not None else [], set()
+        while stack:
+            fn = stack.pop()
+            if fn is None or fn in stops or fn in seen:
+                continue
+            seen.add(fn)
+            _INSIDE[fn] = name
+            stack.extend(next_fn for next_fn, _ in fn.next_functions)
+    return hook
+
+
+class _OpRecorder(TorchFunctionMode):
+    def __torch_function__(self, func, types, args=(), kwargs=None):
+        kwargs = kwargs or {}
+        out = func(*args, **kwargs)
+        if isinstance(out, torch.Tensor) and out.grad_fn is not None and out.grad_fn not in _RECORDS:
+            first = next((a for a in args if isinstance(a, torch.Tensor)), None)
+            sizes, dim = None, None
+            if func in (torch.cat, torch.concat, torch.concatenate) and args and isinstance(args[0], (list, tuple)):
+                dim = kwargs.get("dim", args[1] if len(args) > 1 else 0)
+                dim = dim % out.dim()
+                sizes = tuple(int(t.shape[dim]) for t in args[0])
+                first = args[0][0]
+            _RECORDS[out.grad_fn] = OpRecord(
+                getattr(func, "__name__", str(func)),
+                tuple(first.shape) if first is not None else None,
+                tuple(first.stride()) if first is not None and first.layout == torch.strided else None,
+                tuple(out.shape), tuple(out.stride()) if out.layout == torch.strided else (), sizes, dim,
+                tuple(int(a.shape[1]) if a.dim() >= 2 else None for a in args if isinstance(a, torch.Tensor)))
+        return out
+
+
+def _keeps_channel_axis(grad_fn) -> bool:
+    """A view, reshape, squeeze, slice or as_strided that leaves the batch and channel axes as they were: it only
+    rearranges or crops the spatial dims of each channel (flattening H x W, adding or dropping a trailing singleton
+    dim, cropping)."""
+    record = _RECORDS.get(grad_fn)
+    if record is None or record.in_shape is None or len(record.in_shape) < 2 or len(record.out_shape) < 2:
+        return False
+    if record.in_shape[:2] != record.out_shape[:2]:
+        return False
+    if record.op == "as_strided" or type(grad_fn).__name__ == "AsStridedBackward0":
+        return record.in_stride is not None and record.in_stride[1] == record.out_stride[1]
+    return True
+
+
 _RULES: dict[str, Callable[[Any], bool]] = {
     "MeanBackward1": _reduces_spatial_dims_only,
     "SumBackward1": _reduces_spatial_dims_only,
     "ConstantPadNdBackward0": _pads_spatial_dims_only,
     "ReflectionPad2DBackward0": lambda _: True,
     "ReplicationPad2DBackward0": lambda _: True,
+    **{name: _keeps_channel_axis for name in (
+        "ViewBackward0", "UnsafeViewBackward0", "ReshapeAliasBackward0", "SqueezeBackward0", "SqueezeBackward1",
+        "SqueezeBackward2", "UnsqueezeBackward0", "SliceBackward0", "AsStridedBackward0", "TransposeBackward0",
+        "PermuteBackward0")},
 }
 
 # Torch-Pruning node types whose channel bookkeeping it does itself and correctly.
@@ -115,6 +197,7 @@ class ChannelGroup:
     name: str
     width: int
     members: tuple[GroupMember, ...]
+    multiple_of: int = 1  # a GroupNorm among the members keeps its group count: widths must be multiples of it
 
     @property
     def layers(self) -> tuple[str, ...]:
@@ -139,8 +222,12 @@ def _check_ops(graph: tp.DependencyGraph) -> None:
         if node.type in _STRUCTURAL_TYPES:
             continue
         name = _op_name(node)
-        if node.type == ops.OPTYPE.ELEMENTWISE:
-            if name in CHANNELWISE_OPS:
+        if getattr(node, "grad_fn", None) in _INSIDE:
+            continue  # a step of a normalisation layer's own computation
+        if not node.inputs and _of_parameters_only(node.grad_fn):
+            continue  # reshapes a layer's own weight (PReLU's), not the activations
+        if node.type in (ops.OPTYPE.ELEMENTWISE, ops.OPTYPE.RESHAPE):
+            if node.type == ops.OPTYPE.ELEMENTWISE and name in CHANNELWISE_OPS:
                 continue
             rule = _RULES.get(name)
             if rule is not None and rule(node.grad_fn):
@@ -148,11 +235,34 @@ def _check_ops(graph: tp.DependencyGraph) -> None:
         if node.type == ops.OPTYPE.RESHAPE:
             name = f"reshape/view ({name})"
         raise UnsupportedOpError(
-            f"channel groups: op {name} may mix channels, so the coupling of the layers around it is unknown; "
-            f"if it maps each channel to itself, declare it with "
-            f"netadapt.register_channel_rule({_op_name(node)!r}, 'elementwise'), otherwise keep the layers "
-            f"that feed it out of pruning (ignored_layers)"
+            f"channel groups: op {name}{_where(graph, node)} may mix channels, so the coupling of the layers "
+            f"around it is unknown; if it maps each channel to itself, declare it with "
+            f"netadapt.register_channel_rule({_op_name(node)!r}, 'elementwise'), otherwise leave the layers "
+            f"that feed it out of pruning (netadapt.exclude)"
         )
+
+
+def _of_parameters_only(grad_fn) -> bool:
+    """Whether an op's inputs are all parameters (leaves of the autograd graph), no activations."""
+    nexts = [fn for fn, _ in getattr(grad_fn, "next_functions", ())]
+    return bool(nexts) and all(fn is None or type(fn).__name__ == "AccumulateGrad" for fn in nexts)
+
+
+def _where(graph: tp.DependencyGraph, node) -> str:
+    """' after <module>' for an op node: the nearest layer upstream of it, by the model's module names."""
+    names = {m: n for n, m in graph.model.named_modules()}
+    seen, frontier = set(), list(getattr(node, "inputs", []))
+    while frontier:
+        nxt = []
+        for n in frontier:
+            if id(n) in seen:
+                continue
+            seen.add(id(n))
+            if isinstance(n.module, nn.Module) and n.module in names:
+                return f" (after layer {names[n.module]!r})"
+            nxt.extend(n.inputs)
+        frontier = nxt
+    return ""
 
 
 def _names_by_width_layer(model: nn.Module) -> dict[str, str]:
@@ -162,6 +272,119 @@ def _names_by_width_layer(model: nn.Module) -> dict[str, str]:
         return {}
     modules = {id(m): n for n, m in model.named_modules()}
     return {modules[id(conv)]: label for label, conv in width_layers()}
+
+
+def _fill_concat_sizes(graph: tp.DependencyGraph) -> None:
+    """Give every concatenation the sizes its inputs had in the trace, where Torch-Pruning would infer them from
+    the layers around it (and fails when an input does not come straight from a layer: a pad, a crop, an op)."""
+    for node in graph.module2node.values():
+        if node.type == ops.OPTYPE.CONCAT:
+            record = _RECORDS.get(node.grad_fn)
+            if record is not None and record.cat_sizes is not None and record.cat_dim == 1:
+                node.module.concat_sizes = list(record.cat_sizes)
+
+
+def _cut_broadcast_edges(graph: tp.DependencyGraph) -> None:
+    """An element-wise product or sum with a one-channel map broadcast over the channels (an attention gate's
+    coefficients) leaves the map's channel out of the coupling: Torch-Pruning would tie the map's producer to the
+    gated features' channels."""
+    for node in list(graph.module2node.values()):
+        record = _RECORDS.get(getattr(node, "grad_fn", None))
+        if node.type != ops.OPTYPE.ELEMENTWISE or record is None or len(record.out_shape) < 2:
+            continue
+        channels = record.out_shape[1]
+        if channels == 1 or 1 not in record.arg_channels:
+            continue
+        nexts = [fn for fn, _ in node.grad_fn.next_functions]
+        for arg_index, arg_channels in enumerate(record.arg_channels):
+            if arg_channels != 1 or arg_index >= len(nexts):
+                continue
+            for in_node in [n for n in node.inputs if n.grad_fn is nexts[arg_index]]:
+                node.inputs.remove(in_node)
+                in_node.outputs.remove(node)
+                node.dependencies = [d for d in node.dependencies if d.target is not in_node]
+                in_node.dependencies = [d for d in in_node.dependencies if d.target is not node]
+
+
+def _dependency_graph(model: nn.Module, example_inputs, ignored: list) -> tp.DependencyGraph:
+    """Torch-Pruning's dependency graph, traced with every op's shapes recorded; any failure inside it becomes a
+    ModelError naming the op (and the layer before it) that it failed on."""
+    update = tp_graph.index_mapping.update_index_mapping
+
+    def update_with_sizes(graph):
+        _fill_concat_sizes(graph)
+        _cut_broadcast_edges(graph)
+        return update(graph)
+
+    tp_graph.index_mapping.update_index_mapping = update_with_sizes
+    hooks = [m.register_forward_hook(_mark_inside(n)) for n, m in model.named_modules()
+             if isinstance(m, _CHANNELWISE_LAYERS)]
+    # In-place activations rewrite the history of the tensor they modify (a CopySlices over a view) and hide the
+    # layer that made it; the trace runs them out of place, which computes the same.
+    inplace = [m for m in model.modules() if getattr(m, "inplace", False) is True]
+    for m in inplace:
+        m.inplace = False
+    layer_outputs: list[torch.Tensor] = []
+    hooks += [m.register_forward_hook(lambda _m, _i, out: layer_outputs.append(out))
+              for m in model.modules() if isinstance(m, (nn.modules.conv._ConvNd, nn.Linear))]
+    try:
+        with _OpRecorder():
+            return tp.DependencyGraph().build_dependency(
+                model, example_inputs=example_inputs, ignored_layers=ignored, verbose=False,
+                output_transform=lambda out: _with_dead_ends(out, layer_outputs))
+    except ModelError:
+        raise
+    except Exception as err:  # inside Torch-Pruning: a user cannot act on its traceback
+        raise ModelError(f"channel groups: the dependency analysis failed{_failed_at(err, model)} "
+                         f"({type(err).__name__}: {err}); leave that part of the model out of pruning "
+                         f"(netadapt.exclude), or declare its op with netadapt.register_channel_rule") from err
+    finally:
+        tp_graph.index_mapping.update_index_mapping = update
+        for hook in hooks:
+            hook.remove()
+        for m in inplace:
+            m.inplace = True
+
+
+def _with_dead_ends(out, layer_outputs: list) -> list:
+    """The model's outputs, plus the outputs of layers that ran but reach no output (a head computed and
+    dropped): the trace walks back from the outputs and would never see those layers, though they consume
+    channels too."""
+    outputs = [t for t in tp.utils.flatten_as_list(out) if isinstance(t, torch.Tensor)]
+    reached = _reachable([t.grad_fn for t in outputs])
+    dead = [t for t in layer_outputs if isinstance(t, torch.Tensor) and t.grad_fn is not None
+            and t.grad_fn not in reached]
+    # Only the last layer of a dead chain: the earlier ones are reached from it.
+    inner = _reachable([fn for t in dead for fn, _ in t.grad_fn.next_functions])
+    return outputs + [t for t in dead if t.grad_fn not in inner]
+
+
+def _reachable(roots: list) -> set:
+    seen, stack = set(), [r for r in roots if r is not None]
+    while stack:
+        fn = stack.pop()
+        if fn is None or fn in seen:
+            continue
+        seen.add(fn)
+        stack.extend(next_fn for next_fn, _ in fn.next_functions)
+    return seen
+
+
+def _failed_at(err: BaseException, model: nn.Module) -> str:
+    """' at op X (after layer Y)' from the innermost frame of `err` that was handling a graph node."""
+    names = {m: n for n, m in model.named_modules()}
+    tb, found = err.__traceback__, None
+    while tb is not None:
+        for value in tb.tb_frame.f_locals.values():
+            if isinstance(value, tp_graph.Node):
+                found = value
+        tb = tb.tb_next
+    if found is None:
+        return ""
+    if isinstance(found.module, nn.Module) and found.module in names:
+        return f" at layer {names[found.module]!r}"
+    graph = type("G", (), {"model": model})()
+    return f" at op {_op_name(found)}{_where(graph, found)}"
 
 
 def channel_groups(model: nn.Module, example_inputs: torch.Tensor | Sequence,
@@ -181,11 +404,12 @@ def channel_groups(model: nn.Module, example_inputs: torch.Tensor | Sequence,
         example_inputs = example_inputs.expand(2, *example_inputs.shape[1:]).contiguous()
     was_training = model.training
     try:
-        graph = tp.DependencyGraph().build_dependency(model, example_inputs=example_inputs,
-                                                      ignored_layers=list(ignored_layers), verbose=False)
+        graph = _dependency_graph(model, example_inputs, list(ignored_layers))
+        _check_ops(graph)
     finally:
         model.train(was_training)  # tracing leaves the model in eval mode
-    _check_ops(graph)
+        _RECORDS.clear()
+        _INSIDE.clear()
     names = {m: n for n, m in model.named_modules()}
     labels = _names_by_width_layer(model)
     order = {n: i for i, n in enumerate(names.values())}
@@ -211,7 +435,12 @@ def channel_groups(model: nn.Module, example_inputs: torch.Tensor | Sequence,
         producers = [m.module for m in members if m.action in _PRODUCER_ACTIONS] or [members[0].module]
         producers.sort(key=lambda n: order[n])
         name = "+".join(labels.get(p, p) for p in producers)
-        groups.append(ChannelGroup(name=name, width=width, members=tuple(members)))
+        multiple = 1
+        for m in members:
+            module = model.get_submodule(m.module)
+            if isinstance(module, nn.GroupNorm):
+                multiple = math.lcm(multiple, module.num_groups)
+        groups.append(ChannelGroup(name=name, width=width, members=tuple(members), multiple_of=multiple))
     groups.sort(key=lambda g: min(order[m.module] for m in g.members if m.action in _PRODUCER_ACTIONS
                                   or m is g.members[0]))
     return groups
@@ -219,9 +448,9 @@ def channel_groups(model: nn.Module, example_inputs: torch.Tensor | Sequence,
 
 def _weight_slices(module: nn.Module, member: GroupMember, locals_: list[int]) -> list[torch.Tensor]:
     weight = getattr(module, "weight", None)
-    if weight is None or isinstance(module, nn.modules.batchnorm._BatchNorm):
-        return []
-    transposed = isinstance(module, nn.ConvTranspose2d)
+    if weight is None or not isinstance(module, (nn.modules.conv._ConvNd, nn.Linear)):
+        return []  # norms, PReLU: not filters; NetAdapt ranks channels by their filters
+    transposed = isinstance(module, nn.modules.conv._ConvTransposeNd)
     out_dim = 1 if transposed else 0
     if member.prunes_output:
         dim = out_dim
@@ -249,12 +478,29 @@ def keep_indices(model: nn.Module, group: ChannelGroup, keep: int | Sequence[int
     if isinstance(keep, int):
         if not 1 <= keep <= group.width:
             raise ValueError(f"prune_group: keep={keep} is outside 1..{group.width} for group {group.name}")
-        ranked = torch.argsort(channel_importance(model, group), descending=True, stable=True).tolist()
+        if keep % group.multiple_of:
+            raise ValueError(f"prune_group: keep={keep} for group {group.name}, whose GroupNorm has "
+                             f"{group.multiple_of} groups: keep a multiple of {group.multiple_of}")
+        importance = channel_importance(model, group)
+        if group.multiple_of > 1:
+            return _keep_per_norm_group(importance, group.multiple_of, keep)
+        ranked = torch.argsort(importance, descending=True, stable=True).tolist()
         return sorted(_keep_every_producer(group, ranked, keep))
     kept = sorted(set(int(i) for i in keep))
     if not kept or kept[0] < 0 or kept[-1] >= group.width:
         raise ValueError(f"prune_group: channel indices must lie in 0..{group.width - 1} for group {group.name}")
     return kept
+
+
+def _keep_per_norm_group(importance: torch.Tensor, groups: int, keep: int) -> list[int]:
+    """The largest-norm keep / groups channels of each run of width / groups consecutive channels, so each of
+    GroupNorm's groups stays a group (it normalises consecutive channels together)."""
+    size, per = len(importance) // groups, keep // groups
+    kept = []
+    for g in range(groups):
+        block = importance[g * size:(g + 1) * size]
+        kept += [g * size + int(i) for i in torch.argsort(block, descending=True, stable=True)[:per]]
+    return sorted(kept)
 
 
 def _keep_every_producer(group: ChannelGroup, ranked: list[int], keep: int) -> list[int]:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Callable
 
@@ -34,7 +35,7 @@ def search_width(model: nn.Module, group: ChannelGroup, target: float, resource:
 
     Each probe prunes a copy of `model` (by L2 norm) and asks `resource` for it.
     """
-    widths = candidate_widths(group.width, granularity, min_channels)
+    widths = candidate_widths(group.width, math.lcm(granularity, group.multiple_of), min_channels)
     if not widths:
         return None
     cache: dict[int, float] = {}
@@ -60,7 +61,7 @@ def search_width_paired(model: nn.Module, group: ChannelGroup, required: float, 
     Each probe costs rounds of timing, so the search starts at `hint` (a width a cheap proxy such as MACs says
     meets the step) and gallops from there (1, 2, 4 grid steps, then bisection): two or three probes when the
     proxy is close, never more than a binary search plus a few when it is not."""
-    widths = candidate_widths(group.width, granularity, min_channels)
+    widths = candidate_widths(group.width, math.lcm(granularity, group.multiple_of), min_channels)
     if not widths:
         return None
     verdicts: dict[int, PairedSaving] = {}
