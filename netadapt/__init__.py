@@ -23,6 +23,7 @@ from netadapt.plugins.models import list_models, register_model  # noqa: E402
 from netadapt.plugins.oracles import create_oracle, list_oracles, register_oracle  # noqa: E402
 from netadapt.plugins.tasks import Task, create_task, register_task  # noqa: E402
 from netadapt.pruning.engine import NetAdapt, NetAdaptResult  # noqa: E402
+from netadapt.pruning.group_report import describe_groups  # noqa: E402
 from netadapt.pruning.groups import ChannelGroup, channel_groups, prune_group, register_channel_rule  # noqa: E402
 from netadapt.runs.checkpoint import create_model  # noqa: E402
 from netadapt.runs.config import RunConfig, config_from_dict, dump_config, load_config  # noqa: E402
@@ -46,6 +47,7 @@ __all__ = [
     "register_task",
     "ChannelGroup",
     "channel_groups",
+    "describe_groups",
     "prune_group",
     "register_channel_rule",
     "NetAdapt",

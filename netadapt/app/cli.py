@@ -49,6 +49,23 @@ def _cmd_profile(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_groups(args: argparse.Namespace) -> int:
+    from netadapt.app.groups import format_groups, groups_of_config
+    from netadapt.runs.config import load_config
+
+    cfg = load_config(args.config, args.overrides)
+    report = groups_of_config(cfg)
+    if args.json:
+        print(json.dumps(report.to_json()))
+    else:
+        print(format_groups(report, f"{args.config}  ({cfg.model.name or cfg.model.factory}, input "
+                                    f"{list(cfg.input_size)})"))
+    if report.refused is not None:
+        print(f"netadapt: error: {report.refused}", file=sys.stderr)
+        return NetadaptError.exit_code
+    return 0
+
+
 def _cmd_train(args: argparse.Namespace) -> int:
     from netadapt.app.reference import train_reference
     from netadapt.runs.config import load_config
@@ -228,6 +245,13 @@ def build_parser() -> argparse.ArgumentParser:
                    help="profile this checkpoint's network (a run's final.pt: its pruned widths) instead")
     p.add_argument("--json", action="store_true", help="print one JSON object instead of a table")
     p.set_defaults(func=_cmd_profile)
+
+    p = sub.add_parser("groups", help="the channel groups of the configured model: widths, coupled layers, "
+                                      "what is excluded or fixed")
+    p.add_argument("config", help="experiment YAML file")
+    _add_set(p)
+    p.add_argument("--json", action="store_true", help="print one JSON object instead of a table")
+    p.set_defaults(func=_cmd_groups)
 
     p = sub.add_parser("build-lut", help="measure a latency lookup table for the configured model and runtime")
     p.add_argument("config", help="experiment YAML file")

@@ -176,7 +176,7 @@ class NetAdapt:
 
     def _smallest(self, model: nn.Module) -> nn.Module:
         smallest = copy.deepcopy(model)
-        for group in channel_groups(smallest, self.example):
+        for group in channel_groups(smallest, self.example, exclude=self.na.exclude):
             width = max(self.na.min_channels, self.na.granularity)
             if group.width > width:
                 current = {g.name: g for g in channel_groups(smallest, self.example)}[group.name]
@@ -412,7 +412,7 @@ class NetAdapt:
     def _iteration(self, rd: RunDir, current: nn.Module, iteration: int, target: float, resource: float,
                    current_metric: float):
         start = time.perf_counter()
-        groups = channel_groups(current, self.example.to(self.device))
+        groups = channel_groups(current, self.example.to(self.device), exclude=self.na.exclude)
         sampler = self._sampler(current) if self._paired is not None else None
         proposals = self._propose(current, groups, iteration, target, resource, sampler)
         step = resource - target
@@ -563,7 +563,7 @@ class NetAdapt:
             if scale in done:
                 continue
             model = uniformly_pruned(reference, self.example.to(self.device), scale, self.na.granularity,
-                                     self.na.min_channels)
+                                     self.na.min_channels, exclude=self.na.exclude)
             finetune(model, self.task, self.na.short_term, device=self.device, seed=self._seed(10_000, index),
                      workers=self.cfg.data.workers, progress=False, teacher=reference)
             metrics = self.task.evaluate(model, "val", device=self.device)

@@ -10,6 +10,7 @@ or have a rule registered with `register_channel_rule`.
 from __future__ import annotations
 
 import copy
+import fnmatch
 import math
 from dataclasses import dataclass
 from typing import Any, Callable, Iterable, Sequence
@@ -27,6 +28,8 @@ __all__ = [
     "GroupMember",
     "ChannelGroup",
     "channel_groups",
+    "analyse_groups",
+    "excluded_by",
     "channel_importance",
     "keep_indices",
     "prune_group",
@@ -155,6 +158,9 @@ _RULES: dict[str, Callable[[Any], bool]] = {
         "SqueezeBackward2", "UnsqueezeBackward0", "SliceBackward0", "AsStridedBackward0", "TransposeBackward0",
         "PermuteBackward0")},
 }
+
+# The layers whose output channels root a group: 1D/2D/3D convolutions (transposed too) and linear layers.
+_ROOTS = (nn.Conv1d, nn.Conv2d, nn.Conv3d, nn.ConvTranspose1d, nn.ConvTranspose2d, nn.ConvTranspose3d, nn.Linear)
 
 # Torch-Pruning node types whose channel bookkeeping it does itself and correctly.
 _STRUCTURAL_TYPES = {ops.OPTYPE.CONV, ops.OPTYPE.DEPTHWISE_CONV, ops.OPTYPE.BN, ops.OPTYPE.LINEAR,
@@ -388,16 +394,44 @@ def _failed_at(err: BaseException, model: nn.Module) -> str:
 
 
 def channel_groups(model: nn.Module, example_inputs: torch.Tensor | Sequence,
-                   ignored_layers: Iterable[nn.Module] = ()) -> list[ChannelGroup]:
-    """The prunable channel groups of `model`, in forward order. Groups that feed the output are excluded.
+                   ignored_layers: Iterable[nn.Module] = (), exclude: Sequence[str] = ()) -> list[ChannelGroup]:
+    """The prunable channel groups of `model`, in forward order. Groups that feed the output are left out, and so
+    is every group that touches a layer `exclude` names (module paths or glob patterns, netadapt.exclude).
 
-    Raises UnsupportedOpError naming any op the analysis does not understand.
+    Raises UnsupportedOpError naming any op the analysis does not understand, and ModelError for a pattern that
+    names no layer of the model.
 
         >>> model = netadapt.create_model(netadapt.config_from_dict({"input_size": [64, 64]}))
         >>> groups = netadapt.channel_groups(model, torch.zeros(1, 3, 64, 64))
         >>> [(g.name, g.width) for g in groups][:2]
         [('encoder.0', 32), ('encoder.1+decoder.4', 64)]
+        >>> netadapt.channel_groups(model, torch.zeros(1, 3, 64, 64), exclude=["decoder.*"])  # encoder-only
     """
+    groups, _ = analyse_groups(model, example_inputs, ignored_layers)
+    if not exclude:
+        return groups
+    return [g for g in groups if excluded_by(g, exclude, model) is None]
+
+
+def excluded_by(group: ChannelGroup, exclude: Sequence[str], model: nn.Module | None = None) -> str | None:
+    """The first `exclude` pattern that names one of the group's layers, or None. With `model`, a pattern that
+    names no layer of it is a ModelError."""
+    if model is not None:
+        layers = [n for n, _ in model.named_modules() if n]
+        for pattern in exclude:
+            if not any(fnmatch.fnmatchcase(n, pattern) for n in layers):
+                raise ModelError(f"netadapt.exclude: {pattern!r} names no layer of the model; layers are module "
+                                 f"paths such as {', '.join(repr(n) for n in layers[:4])} (netadapt groups CONFIG "
+                                 f"lists them), and glob patterns ('decoder.*') match them")
+    for pattern in exclude:
+        if any(fnmatch.fnmatchcase(layer, pattern) for layer in group.layers):
+            return pattern
+    return None
+
+
+def analyse_groups(model: nn.Module, example_inputs: torch.Tensor | Sequence,
+                   ignored_layers: Iterable[nn.Module] = ()) -> tuple[list[ChannelGroup], list[ChannelGroup]]:
+    """Every channel group of `model`, in forward order: (the prunable ones, the ones that feed the output)."""
     if isinstance(example_inputs, torch.Tensor) and example_inputs.shape[0] == 1:
         # At batch 1, torch's CPU inference path wraps some convs in squeeze/unsqueeze, which the tracer would
         # record as separate ops; a batch of two traces the plain convolution.
@@ -413,8 +447,8 @@ def channel_groups(model: nn.Module, example_inputs: torch.Tensor | Sequence,
     names = {m: n for n, m in model.named_modules()}
     labels = _names_by_width_layer(model)
     order = {n: i for i, n in enumerate(names.values())}
-    groups = []
-    for tp_group in graph.get_all_groups(root_module_types=(nn.Conv2d, nn.ConvTranspose2d, nn.Linear)):
+    groups, fixed = [], []
+    for tp_group in graph.get_all_groups(root_module_types=_ROOTS):
         members, feeds_output = [], False
         for item in tp_group.items:
             dep, local = item.dep, item.idxs
@@ -429,7 +463,7 @@ def channel_groups(model: nn.Module, example_inputs: torch.Tensor | Sequence,
             action = dep.handler.__qualname__
             members.append(GroupMember(module=names[target.module], action=action,
                                        index_map=tuple(zip(item.root_idxs, local)), handler=dep.handler))
-        if feeds_output or not members:
+        if not members:
             continue
         width = len(tp_group.items[0].root_idxs)
         producers = [m.module for m in members if m.action in _PRODUCER_ACTIONS] or [members[0].module]
@@ -440,10 +474,13 @@ def channel_groups(model: nn.Module, example_inputs: torch.Tensor | Sequence,
             module = model.get_submodule(m.module)
             if isinstance(module, nn.GroupNorm):
                 multiple = math.lcm(multiple, module.num_groups)
-        groups.append(ChannelGroup(name=name, width=width, members=tuple(members), multiple_of=multiple))
-    groups.sort(key=lambda g: min(order[m.module] for m in g.members if m.action in _PRODUCER_ACTIONS
-                                  or m is g.members[0]))
-    return groups
+        (fixed if feeds_output else groups).append(
+            ChannelGroup(name=name, width=width, members=tuple(members), multiple_of=multiple))
+
+    def first_layer(g: ChannelGroup) -> int:
+        return min(order[m.module] for m in g.members if m.action in _PRODUCER_ACTIONS or m is g.members[0])
+
+    return sorted(groups, key=first_layer), sorted(fixed, key=first_layer)
 
 
 def _weight_slices(module: nn.Module, member: GroupMember, locals_: list[int]) -> list[torch.Tensor]:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import copy
+import math
 
 import torch
 from torch import nn
@@ -23,11 +24,14 @@ def uniform_widths(widths: dict[str, int], scale: float, granularity: int, min_c
 
 
 def uniformly_pruned(model: nn.Module, example: torch.Tensor, scale: float, granularity: int,
-                     min_channels: int) -> nn.Module:
-    """A copy of `model` with every group pruned (by L2 norm) to `scale` of its width."""
+                     min_channels: int, exclude: tuple[str, ...] = ()) -> nn.Module:
+    """A copy of `model` with every group (but those `exclude` names) pruned (by L2 norm) to `scale` of its
+    width."""
     pruned = copy.deepcopy(model)
-    groups = channel_groups(pruned, example)
-    targets = uniform_widths({g.name: g.width for g in groups}, scale, granularity, min_channels)
+    groups = channel_groups(pruned, example, exclude=exclude)
+    targets = {}
+    for g in groups:  # a GroupNorm's group count makes the grid coarser for its group
+        targets.update(uniform_widths({g.name: g.width}, scale, math.lcm(granularity, g.multiple_of), min_channels))
     for name, width in targets.items():
         current = {g.name: g for g in channel_groups(pruned, example)}[name]
         if width < current.width:

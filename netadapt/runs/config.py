@@ -161,6 +161,7 @@ class NetAdaptConfig:
     bn_batches: int = field(default=8, metadata={"min": 1})
     screen_recovery: bool = False
     explore: int = field(default=0, metadata={"min": 0})
+    exclude: tuple[str, ...] = ()
     short_term: TrainConfig = field(default_factory=lambda: TrainConfig(steps=100, schedule="constant",
                                                                         lr=0.001))
     long_term: TrainConfig = field(default_factory=lambda: TrainConfig(steps=2000))
