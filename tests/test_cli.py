@@ -186,3 +186,35 @@ def test_a_run_above_its_budget_exits_3_and_says_so(write_yaml, capsys, tmp_path
     assert "BUDGET NOT MET: netadapt.max_iterations (3) reached" in captured.out
     assert captured.err == ("netadapt: the run finished above its budget (netadapt.max_iterations (3) reached); "
                             "exit status 3\n")
+
+
+def test_groups_lists_fastdepths_sixteen_groups_with_the_skip_pairs_coupled(repo_root, capsys):
+    assert main(["groups", f"{repo_root}/experiments/fastdepth.yaml", "--json"]) == 0
+    report = json.loads(capsys.readouterr().out)
+    groups = {g["name"]: g for g in report["groups"]}
+    assert report["prunable"] == 16 and report["refused"] is None and len(groups) == 16
+    skip = groups["encoder.1+decoder.4"]
+    roles = {layer["module"]: layer["role"] for layer in skip["layers"]}
+    # Both sides of the additive skip produce the group's channels; each side's consumers take them.
+    assert roles["encoder.1.pw.conv"] == roles["decoder.4.conv.pw.conv"] == "produces"
+    assert roles["encoder.2.dw.conv"] == roles["decoder.5.conv.dw.conv"] == "depthwise"
+    assert roles["encoder.2.pw.conv"] == roles["decoder.5.conv.pw.conv"] == "consumes"
+    assert skip["width"] == 64 and skip["status"] == "prunable"
+    assert main(["groups", f"{repo_root}/experiments/fastdepth.yaml"]) == 0
+    table = capsys.readouterr().out
+    assert "16 channel groups, 16 prunable" in table and "encoder.1+decoder.4" in table
+
+
+def test_groups_shows_what_exclude_leaves_out_and_refuses_a_pattern_that_names_nothing(repo_root, capsys):
+    config = f"{repo_root}/experiments/fastdepth.yaml"
+    assert main(["groups", config, "--json", "--set", "netadapt.exclude=[decoder.*]"]) == 0
+    report = json.loads(capsys.readouterr().out)
+    excluded = {g["name"]: g["reason"] for g in report["groups"] if g["status"] == "excluded"}
+    # Every skip pair touches a decoder layer, and so does the encoder's last group (decoder.1 consumes it).
+    assert excluded["encoder.1+decoder.4"] == "netadapt.exclude: 'decoder.*'"
+    assert set(excluded) == {"encoder.1+decoder.4", "encoder.3+decoder.3", "encoder.5+decoder.2", "encoder.13",
+                             "decoder.1", "decoder.5"}
+    assert report["prunable"] == 10
+    assert main(["groups", config, "--set", "netadapt.exclude=[head.*]"]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("netadapt: error: netadapt.exclude: 'head.*' names no layer of the model;")

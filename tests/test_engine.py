@@ -358,3 +358,9 @@ def test_a_run_that_ends_above_its_budget_says_why(tmp_path):
     assert summary["budget_met"] is False and result.summary["budget_met"] is False
     assert summary["stop_reason"] == "netadapt.max_iterations (1) reached"
     assert summary["resource_after"] > summary["budget"]
+
+
+def test_excluded_layers_are_never_pruned(tmp_path):
+    result = engine(toy_config(max_iterations=3, exclude=["enc2*"])).run(tmp_path / "run")
+    assert len(result.history) > 0 and set(result.history["group"]) == {"enc1.0+dec1.0"}
+    assert result.widths["enc2.0"] == 64

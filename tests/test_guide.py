@@ -17,7 +17,7 @@ def guide_blocks():
 
 def test_the_guide_has_files_and_steps():
     blocks = guide_blocks()
-    assert {name for name, _ in blocks if name} == {"mynet.py", "mytask.py", "mynet.yaml"}
+    assert {name for name, _ in blocks if name} == {"mynet.py", "mytask.py", "mynet.yaml", "libnet.py", "libnet.yaml"}
     assert sum(1 for name, _ in blocks if not name) >= 4
 
 
@@ -35,7 +35,8 @@ def test_the_guide_runs_from_an_empty_folder(tmp_path, monkeypatch):
             except Exception as err:  # name the block in the failure
                 pytest.fail(f"docs/guide.md block {index} failed: {type(err).__name__}: {err}\n{code}")
     finally:
-        for module in ("mynet", "mytask"):
+        for module in ("mynet", "mytask", "libnet"):
             sys.modules.pop(module, None)
     assert (tmp_path / "runs" / "mynet" / "final.onnx").is_file()
     assert (tmp_path / "runs" / "mynet-cli" / "channels.png").is_file()
+    assert (tmp_path / "runs" / "libnet" / "final.onnx").is_file()

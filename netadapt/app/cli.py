@@ -58,7 +58,7 @@ def _cmd_groups(args: argparse.Namespace) -> int:
     if args.json:
         print(json.dumps(report.to_json()))
     else:
-        print(format_groups(report, f"{args.config}  ({cfg.model.name or cfg.model.factory}, input "
+        print(format_groups(report, f"{args.config}  ({cfg.model.factory or cfg.model.name}, input "
                                     f"{list(cfg.input_size)})"))
     if report.refused is not None:
         print(f"netadapt: error: {report.refused}", file=sys.stderr)

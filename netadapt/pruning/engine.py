@@ -191,7 +191,8 @@ class NetAdapt:
         if budget < floor:
             raise ConfigError(
                 f"resource.budget: not reachable: the smallest network (every group at "
-                f"{max(self.na.min_channels, self.na.granularity)} channels) costs {floor:.4g} {self.oracle.unit}, "
+                f"{max(self.na.min_channels, self.na.granularity)} channels"
+                f"{', but those netadapt.exclude names' if self.na.exclude else ''}) costs {floor:.4g} {self.oracle.unit}, "
                 f"above the budget {budget:.4g}; raise the budget or lower netadapt.min_channels"
             )
         cap = self.na.initial_reduction / (1 - self.na.decay) if self.na.decay < 1 else math.inf

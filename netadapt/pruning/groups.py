@@ -410,12 +410,14 @@ def channel_groups(model: nn.Module, example_inputs: torch.Tensor | Sequence,
     groups, _ = analyse_groups(model, example_inputs, ignored_layers)
     if not exclude:
         return groups
-    return [g for g in groups if excluded_by(g, exclude, model) is None]
+    excluded_by(groups[0] if groups else ChannelGroup("", 0, ()), exclude, model)  # every pattern names a layer
+    return [g for g in groups if excluded_by(g, exclude) is None]
 
 
 def excluded_by(group: ChannelGroup, exclude: Sequence[str], model: nn.Module | None = None) -> str | None:
-    """The first `exclude` pattern that names one of the group's layers, or None. With `model`, a pattern that
-    names no layer of it is a ModelError."""
+    """The first `exclude` pattern that names a layer whose output channels are the group's (its producers, a
+    depthwise follower, their norms), or None: an excluded layer keeps its width, though a group it consumes may
+    still shrink its input. With `model`, a pattern that names no layer of it is a ModelError."""
     if model is not None:
         layers = [n for n, _ in model.named_modules() if n]
         for pattern in exclude:
@@ -423,8 +425,9 @@ def excluded_by(group: ChannelGroup, exclude: Sequence[str], model: nn.Module | 
                 raise ModelError(f"netadapt.exclude: {pattern!r} names no layer of the model; layers are module "
                                  f"paths such as {', '.join(repr(n) for n in layers[:4])} (netadapt groups CONFIG "
                                  f"lists them), and glob patterns ('decoder.*') match them")
+    widths = [m.module for m in group.members if m.prunes_output]
     for pattern in exclude:
-        if any(fnmatch.fnmatchcase(layer, pattern) for layer in group.layers):
+        if any(fnmatch.fnmatchcase(layer, pattern) for layer in widths):
             return pattern
     return None
 
