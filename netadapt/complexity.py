@@ -9,6 +9,7 @@ with forward hooks; for ordinary convs and linears the two agree exactly (tests 
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import torch
@@ -16,7 +17,8 @@ from torch import nn
 
 __all__ = ["LayerCost", "Complexity", "count_complexity"]
 
-COUNTED_TYPES = (nn.Conv2d, nn.ConvTranspose2d, nn.Linear)
+COUNTED_TYPES = (nn.Conv1d, nn.Conv2d, nn.Conv3d, nn.ConvTranspose1d, nn.ConvTranspose2d, nn.ConvTranspose3d,
+                 nn.Linear)
 
 
 @dataclass(frozen=True)
@@ -62,13 +64,13 @@ class Complexity:
 def _layer_macs(module: nn.Module, output: torch.Tensor) -> int:
     if isinstance(module, nn.Linear):
         return output.numel() // output.shape[0] * module.in_features
-    kh, kw = module.kernel_size
-    per_output = module.in_channels // module.groups * kh * kw
+    per_output = module.in_channels // module.groups * math.prod(module.kernel_size)
     return output[0].numel() * per_output
 
 
-def count_complexity(model: nn.Module, input_size: tuple[int, int], in_channels: int = 3) -> Complexity:
-    """Run one batch-1 forward pass on zeros and record every conv/linear layer's weights and MACs."""
+def count_complexity(model: nn.Module, input_size: tuple[int, ...], in_channels: int = 3) -> Complexity:
+    """Run one batch-1 forward pass on zeros of [1, in_channels, *input_size] (an image, a volume or a
+    sequence) and record every conv/linear layer's weights and MACs."""
     records: list[LayerCost] = []
     names = {module: name for name, module in model.named_modules()}
 

@@ -114,3 +114,28 @@ def test_the_network_with_every_group_halved_runs_in_onnx_runtime(zoo_model, tmp
     session = ort.InferenceSession(str(path), providers=["CPUExecutionProvider"])
     (got, *_) = session.run(None, {session.get_inputs()[0].name: X.numpy()})
     assert np.allclose(got, _out(pruned).numpy(), atol=1e-4), name
+
+
+VOLUMETRIC = {
+    "UNet-3d": lambda: nets.UNet(spatial_dims=3, in_channels=1, out_channels=2, channels=(8, 16, 32),
+                                 strides=(2, 2), num_res_units=1),
+    "BasicUNet-3d": lambda: nets.BasicUNet(spatial_dims=3, in_channels=1, out_channels=2,
+                                           features=(8, 8, 16, 32, 64, 8)),
+}
+
+
+@pytest.mark.parametrize("name", list(VOLUMETRIC))
+def test_volumetric_networks_prune_and_count_with_the_mac_oracle(name):
+    from netadapt.oracles.macs import MacsOracle
+
+    torch.manual_seed(0)
+    model = VOLUMETRIC[name]().eval()
+    volume = torch.randn(1, 1, 32, 32, 32)
+    oracle = MacsOracle((32, 32, 32), in_channels=1)
+    groups = channel_groups(model, volume)
+    assert len(groups) >= 4
+    macs = oracle.resource(model)
+    for group in groups:
+        pruned = pruned_copy(model, group, _half(group))
+        assert _out(pruned, volume).shape == _out(model, volume).shape, (name, group.name)
+        assert oracle.resource(pruned) < macs, (name, group.name)

@@ -15,18 +15,20 @@ __all__ = ["CountingOracle", "MacsOracle", "ParamsOracle"]
 
 @dataclass(frozen=True)
 class CountingOracle:
-    """Counts `quantity` over the conv/linear layers at `input_size`, batch 1."""
+    """Counts `quantity` over the conv/linear layers at `input_size` (H, W; or D, H, W for a volumetric model),
+    batch 1, `in_channels` input channels."""
 
-    input_size: tuple[int, int]
+    input_size: tuple[int, ...]
+    in_channels: int = 3
     quantity: ClassVar[str]
     name: ClassVar[str]
     unit: ClassVar[str]
 
     def resource(self, model: nn.Module) -> float:
-        return float(getattr(count_complexity(model, tuple(self.input_size)), self.quantity))
+        return float(getattr(count_complexity(model, tuple(self.input_size), self.in_channels), self.quantity))
 
     def breakdown(self, model: nn.Module) -> dict[str, float]:
-        layers = count_complexity(model, tuple(self.input_size)).layers
+        layers = count_complexity(model, tuple(self.input_size), self.in_channels).layers
         return {layer.name: float(getattr(layer, self.quantity)) for layer in layers}
 
 

@@ -56,6 +56,12 @@ CHANNELWISE_OPS = {
     "UpsampleBilinear2DBackward1", "UpsampleBicubic2DBackward0", "UpsampleNearestExact2DBackward0",
     "MaxPool2DWithIndicesBackward0", "AvgPool2DBackward0", "AdaptiveAvgPool2DBackward0",
     "AdaptiveMaxPool2DBackward0", "ToCopyBackward0", "AliasBackward0",
+    # the same on volumes (3D) and sequences (1D)
+    "UpsampleNearest3DBackward0", "UpsampleNearest3DBackward1", "UpsampleTrilinear3DBackward0",
+    "UpsampleTrilinear3DBackward1", "UpsampleNearestExact3DBackward0", "UpsampleNearest1DBackward0",
+    "UpsampleLinear1DBackward0", "MaxPool3DWithIndicesBackward0", "AvgPool3DBackward0",
+    "AdaptiveAvgPool3DBackward0", "AdaptiveMaxPool3DBackward0", "AvgPool1DBackward0",
+    "AdaptiveAvgPool1DBackward0",
 }
 
 # Ops that are channel-wise only for some arguments: a rule gets the grad_fn and says yes or no.
@@ -68,8 +74,11 @@ def _reduces_spatial_dims_only(grad_fn) -> bool:
 
 
 def _pads_spatial_dims_only(grad_fn) -> bool:
+    """A pad of at most the spatial dims (two numbers per dim, from the last): 4 for images, 6 for volumes."""
     pad = getattr(grad_fn, "_saved_pad", None)
-    return pad is not None and len(pad) <= 4
+    record = _RECORDS.get(grad_fn)
+    spatial = len(record.in_shape) - 2 if record is not None and record.in_shape is not None else 2
+    return pad is not None and len(pad) <= 2 * spatial
 
 
 # What the analysis saw each op do, recorded while Torch-Pruning traces the model: for the tensor an op returned
@@ -153,6 +162,10 @@ _RULES: dict[str, Callable[[Any], bool]] = {
     "ConstantPadNdBackward0": _pads_spatial_dims_only,
     "ReflectionPad2DBackward0": lambda _: True,
     "ReplicationPad2DBackward0": lambda _: True,
+    "ReflectionPad1DBackward0": lambda _: True,
+    "ReplicationPad1DBackward0": lambda _: True,
+    "ReflectionPad3DBackward0": lambda _: True,
+    "ReplicationPad3DBackward0": lambda _: True,
     **{name: _keeps_channel_axis for name in (
         "ViewBackward0", "UnsafeViewBackward0", "ReshapeAliasBackward0", "SqueezeBackward0", "SqueezeBackward1",
         "SqueezeBackward2", "UnsqueezeBackward0", "SliceBackward0", "AsStridedBackward0", "TransposeBackward0",
