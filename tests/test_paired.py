@@ -119,3 +119,41 @@ def test_a_noisy_drifting_machine_yields_the_noiseless_widths_with_the_paired_se
     # Asked the old way (one absolute reading each), the same machine steers the search elsewhere.
     absolute = _run(AbsoluteReadings(noise=0.05, drift=0.3, seed=1), tmp_path, "absolute")
     assert list(absolute.history["widths"]) != list(clean.history["widths"])
+
+
+class TableThatLies:
+    """A priced oracle that says enc2.0 is ten times as expensive per channel as it is: its cuts look big."""
+
+    name, unit = "lut", "ms"
+
+    def resource(self, model) -> float:
+        convs = dict(model.named_modules())
+        return 0.1 * sum(m.out_channels * (10 if n == "enc2.0" else 1) for n, m in convs.items()
+                         if isinstance(m, torch.nn.Conv2d))
+
+
+def test_a_confirmed_table_cannot_steer_the_run_with_a_saving_the_machine_does_not_see(tmp_path):
+    import pandas as pd
+
+    cfg = config_from_dict({
+        "input_size": [32, 32], "device": "cpu", "pretrain": {"steps": 0},
+        "resource": {"budget": 0.8, "confirm": True, "min_rounds": 3},
+        "netadapt": {"granularity": 4, "min_channels": 4, "initial_reduction": 0.05, "decay": 1.0,
+                     "max_iterations": 1, "top_k": 1, "short_term": {"steps": 1, "batch_size": 8, "lr": 0.01},
+                     "long_term": {"steps": 1, "batch_size": 8}}})
+    torch.manual_seed(0)
+    engine = NetAdapt(TinyEncoderDecoder(), ToyTask(), TableThatLies(), cfg, progress=False, example_inputs=EXAMPLE)
+    engine._confirmer = NoisyMachine(noise=0.0, drift=0.0)  # this machine: the true latency
+    result = engine.run(tmp_path / "run")
+    proposals = pd.read_csv(tmp_path / "run" / "proposals.csv")
+    # The table's enc2.0 proposal (one grid step: 4 channels, "5% of the network") saves 0.4 ms of the real 12.9:
+    # the machine measures 3.1%, below the 5% step, so it is not fine-tuned; enc1's cut, which the machine
+    # confirms, is.
+    by_group = proposals.set_index("group")
+    assert by_group.loc["enc2.0", "status"] == "unconfirmed"
+    assert by_group.loc["enc2.0", "measured_saving"] == pytest.approx(4 / 129, abs=1e-9)
+    assert by_group.loc["enc1.0+dec1.0", "status"] == "done"
+    row = result.history.iloc[0]
+    assert row["group"] == "enc1.0+dec1.0" and bool(row["confirmed"]) is True
+    assert row["measured_saving"] >= 0.05 and "predicted_saving" in result.history
+    assert len(proposals) == 2

@@ -168,6 +168,10 @@ class NetAdapt:
         self._paired = (PairedRule(r.confidence, r.min_rounds, r.max_rounds, r.round_calls)
                         if getattr(oracle, "block_timer", None) is not None else None)
         self._macs = MacsOracle(tuple(config.input_size))  # where the paired width search starts
+        # resource.confirm: the oracle proposes, this machine's measured latency confirms each saving
+        self._confirmer = LatencyOracle(tuple(config.input_size), r.backend, r.device, r.threads, r.warmup,
+                                        r.repeats) if r.confirm else None
+        self._confirm_rule = PairedRule(r.confidence, r.min_rounds, r.max_rounds, r.round_calls)
         self._log: Callable[[str], None] = (lambda msg: tqdm.write(msg)) if progress else (lambda msg: None)
 
     # ----- resources and budget -------------------------------------------------------------------------------
@@ -442,6 +446,18 @@ class NetAdapt:
             rd.write_proposals(rows)
             to_run = [p for p in to_run if p in keep]
 
+        measured: dict[Proposal, tuple[float, bool]] = {}
+        if self._confirmer is not None and to_run:
+            spare = [p for p in proposals if p not in to_run and (p.group, p.width) not in done]
+            to_run, measured = self._confirm(current, groups, spare, to_run, screened, resource, target)
+            touched = {(p.group, p.width) for p in measured}
+            rows = [r for r in rows if not (r["iteration"] == iteration and r["parent"] == parent
+                                            and (r["group"], int(r["width"])) in touched)]
+            rows += [self._row(p, parent, "unconfirmed", None, 0.0, {}, screening=screened.get(p),
+                               confirmation=(measured[p][0], (resource - p.resource) / resource))
+                     for p in measured if p not in to_run]
+            rd.write_proposals(rows)
+
         best_path = rd.best_proposal_checkpoint(iteration)
         best = self._best_so_far(best_path, parent, proposals)
         bar = tqdm(total=len(proposals), initial=len(proposals) - len(to_run), desc=f"iteration {iteration}",
@@ -463,8 +479,11 @@ class NetAdapt:
                         save_checkpoint(best_path, outcome.model, self.cfg.model,
                                         extra={"parent": parent, "group": proposal.group, "width": proposal.width,
                                                "score": score, "metrics": outcome.metrics})
+                    confirmation = None
+                    if proposal in measured:
+                        confirmation = (measured[proposal][0], (resource - proposal.resource) / resource)
                     rows.append(self._row(proposal, parent, "done", score, outcome.seconds, outcome.metrics,
-                                          screening=screened.get(proposal)))
+                                          screening=screened.get(proposal), confirmation=confirmation))
                 rd.write_proposals(rows)
                 bar.update(1)
         finally:
@@ -487,6 +506,9 @@ class NetAdapt:
         row.update({f"val_{k}": v for k, v in payload["extra"]["metrics"].items()})
         if sampler is not None:  # what the paired width search cost
             row.update(parent_resource=resource, timed_rounds=sampler.rounds_timed, search_seconds=round(search, 2))
+        if chosen in measured:  # both figures for the kept cut: what the oracle said, what this machine measured
+            row.update(predicted_saving=(resource - chosen.resource) / resource, measured_saving=measured[chosen][0],
+                       confirmed=measured[chosen][1])
         return model, row, kept
 
     def _recoveries(self, rows: list[dict], iteration: int) -> dict[str, float]:
@@ -531,15 +553,45 @@ class NetAdapt:
         index = next((p.group_index for p in proposals if p.group == extra["group"]), len(proposals))
         return (float(extra["score"]), extra["group"], int(extra["width"]), index)
 
+    def _confirm(self, current: nn.Module, groups: list[ChannelGroup], spare: list[Proposal],
+                 to_run: list[Proposal], screened: dict, resource: float, target: float):
+        """resource.confirm: measure, paired with the current network, whether each proposal about to be
+        fine-tuned saves what the oracle says the step needs; one that does not gives its place to the next
+        best-screened of the `spare` proposals (screened out) that does. Returns the proposals to fine-tune and {proposal: (measured saving as a
+        fraction of the current network, confirmed)}. If none confirms, the oracle's choice stands, recorded
+        as unconfirmed."""
+        timer = self._confirmer
+        sampler = PairedSampler(timer.block_timer(copy.deepcopy(current).cpu().eval()),
+                                lambda m: timer.block_timer(m.cpu().eval()), self._confirm_rule)
+        required = (resource - target) / resource
+        order = list(to_run) + sorted(spare, key=lambda p: screened.get(p, (-math.inf,))[0], reverse=True)
+        measured, keep = {}, []
+        for p in order:
+            if len(keep) == len(to_run):
+                break
+            verdict = sampler.saving(lambda p=p: pruned_copy(current, groups[p.group_index], p.width),
+                                     (p.group, p.width), required)
+            measured[p] = (verdict.mean, verdict.meets)
+            if verdict.meets:
+                keep.append(p)
+        if not keep:
+            self._log(f"iteration {to_run[0].iteration}: no proposal's saving is confirmed by measurement on this "
+                      f"machine; fine-tuning the oracle's choice, recorded as unconfirmed")
+            return to_run, measured
+        return keep, measured
+
     @staticmethod
     def _row(p: Proposal, parent: str, status: str, score, seconds: float, metrics: dict, error: str = "",
-             screening: tuple[float, float] | None = None) -> dict:
+             screening: tuple[float, float] | None = None,
+             confirmation: tuple[float, float] | None = None) -> dict:
         """A proposals.csv row: `seconds` is the fine-tune and scoring; `screen_score` and `screen_seconds` the
         screening's score and time (empty and 0 for a proposal that was not screened)."""
         screen_score, screen_seconds = screening if screening is not None else (None, 0.0)
         row = {"iteration": p.iteration, "parent": parent, "group": p.group, "width": p.width,
                "resource": p.resource, "status": status, "score": score, "seconds": round(seconds, 2),
                "error": error, "screen_score": screen_score, "screen_seconds": round(screen_seconds, 2)}
+        if confirmation is not None:
+            row.update(measured_saving=confirmation[0], predicted_saving=confirmation[1])
         row.update({f"val_{k}": v for k, v in metrics.items()})
         return row
 

@@ -83,6 +83,7 @@ class ResourceConfig:
     min_rounds: int = field(default=5, metadata={"min": 2})
     max_rounds: int = field(default=12, metadata={"min": 2})
     round_calls: int = field(default=10, metadata={"min": 1})
+    confirm: bool = False
 
     def __post_init__(self):
         from netadapt.latency.paired import CONFIDENCES
@@ -93,6 +94,9 @@ class ResourceConfig:
             raise ConfigError(f"resource.confidence: {self.confidence} is not one of "
                               f"{', '.join(str(c) for c in CONFIDENCES)} (the paired latency test's one-sided "
                               f"confidence)")
+        if self.confirm and self.oracle == "latency":
+            raise ConfigError("resource.confirm: the latency oracle measures every proposal already; confirm is "
+                              "for a table (oracle: lut) or a count (macs): set it to false")
         if self.max_rounds < self.min_rounds:
             raise ConfigError(f"resource.max_rounds: {self.max_rounds} is below resource.min_rounds "
                               f"({self.min_rounds}); raise it")
