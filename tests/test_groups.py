@@ -8,7 +8,13 @@ from torch import nn
 
 from netadapt import create_model
 from netadapt.models.resnet import BasicBlock
-from netadapt.pruning.groups import UnsupportedOpError, channel_groups, channel_importance, prune_group
+from netadapt.pruning.groups import (
+    UnsupportedOpError,
+    channel_groups,
+    channel_importance,
+    prune_group,
+    pruned_copy,
+)
 from netadapt.runs.config import config_from_dict
 
 X = torch.randn(1, 3, 64, 64)
@@ -173,3 +179,45 @@ def test_bad_keep_values():
         prune_group(model, group, 0)
     with pytest.raises(ValueError, match=r"must lie in 0..31"):
         prune_group(model, group, [40])
+
+
+class SpatialReshapes(nn.Module):
+    """Flattens H x W and back, crops by slicing, pads: every op keeps the batch and channel axes."""
+
+    def __init__(self):
+        super().__init__()
+        self.conv = nn.Conv2d(3, 8, 3, padding=1)
+        self.head = nn.Conv2d(8, 1, 1)
+
+    def forward(self, x):
+        y = self.conv(x)
+        n, c, h, w = y.shape
+        y = y.flatten(2).view(n, c, h, w)[:, :, 1:-1, 1:-1]
+        return self.head(torch.nn.functional.pad(y, (1, 1, 1, 1)))
+
+
+class ChannelsIntoSpace(nn.Module):
+    """A view that moves channels into the spatial axes: it mixes them, and must be refused."""
+
+    def __init__(self):
+        super().__init__()
+        self.conv = nn.Conv2d(3, 8, 3, padding=1)
+        self.head = nn.Conv2d(2, 1, 1)
+
+    def forward(self, x):
+        y = self.conv(x)
+        n, c, h, w = y.shape
+        return self.head(y.reshape(n, 2, c // 2 * h, w))
+
+
+def test_views_slices_and_pads_that_keep_the_channel_axis_are_channel_wise():
+    model = SpatialReshapes()
+    (group,) = channel_groups(model, X)
+    assert group.width == 8 and set(group.layers) == {"conv", "head"}
+    pruned = pruned_copy(model, group, 4)
+    assert pruned(X).shape == model(X).shape and pruned.conv.out_channels == 4 and pruned.head.in_channels == 4
+
+
+def test_a_view_that_moves_channels_is_refused_naming_the_layer_before_it():
+    with pytest.raises(UnsupportedOpError, match=r"^channel groups: op reshape/view \(\w+\) \(after layer 'conv'\)"):
+        channel_groups(ChannelsIntoSpace(), X)

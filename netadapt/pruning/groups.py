@@ -133,13 +133,33 @@ class _OpRecorder(TorchFunctionMode):
                 dim = dim % out.dim()
                 sizes = tuple(int(t.shape[dim]) for t in args[0])
                 first = args[0][0]
-            _RECORDS[out.grad_fn] = OpRecord(
+            record = OpRecord(
                 getattr(func, "__name__", str(func)),
                 tuple(first.shape) if first is not None else None,
                 tuple(first.stride()) if first is not None and first.layout == torch.strided else None,
                 tuple(out.shape), tuple(out.stride()) if out.layout == torch.strided else (), sizes, dim,
                 tuple(int(a.shape[1]) if a.dim() >= 2 else None for a in args if isinstance(a, torch.Tensor)))
+            # A call can make several autograd steps (indexing slices one dim at a time): each gets the call's
+            # record, whose shapes say what the call as a whole did to the batch and channel axes.
+            stops = {a.grad_fn for a in _tensors(args) if a.grad_fn is not None}
+            stack = [out.grad_fn]
+            while stack:
+                fn = stack.pop()
+                if fn is None or fn in stops or fn in _RECORDS or type(fn).__name__ == "AccumulateGrad":
+                    continue
+                _RECORDS[fn] = record
+                stack.extend(next_fn for next_fn, _ in fn.next_functions)
         return out
+
+
+def _tensors(args) -> list[torch.Tensor]:
+    out = []
+    for a in args:
+        if isinstance(a, torch.Tensor):
+            out.append(a)
+        elif isinstance(a, (list, tuple)):
+            out += _tensors(a)
+    return out
 
 
 def _keeps_channel_axis(grad_fn) -> bool:
@@ -245,7 +265,7 @@ def _check_ops(graph: tp.DependencyGraph) -> None:
             continue  # a step of a normalisation layer's own computation
         if not node.inputs and _of_parameters_only(node.grad_fn):
             continue  # reshapes a layer's own weight (PReLU's), not the activations
-        if node.type in (ops.OPTYPE.ELEMENTWISE, ops.OPTYPE.RESHAPE):
+        if node.type in (ops.OPTYPE.ELEMENTWISE, ops.OPTYPE.RESHAPE, ops.OPTYPE.SLICE):
             if node.type == ops.OPTYPE.ELEMENTWISE and name in CHANNELWISE_OPS:
                 continue
             rule = _RULES.get(name)
@@ -595,7 +615,12 @@ def prune_group(model: nn.Module, group: ChannelGroup, keep: int | Sequence[int]
         done.add(key)
         local = sorted(loc for root, loc in member.index_map if root in removed)
         if local:
-            member.handler(model.get_submodule(member.module), local)
+            try:
+                member.handler(model.get_submodule(member.module), local)
+            except Exception as err:  # inside Torch-Pruning's surgery: name the layer, not its traceback
+                raise ModelError(f"prune_group: pruning group {group.name} failed at layer {member.module!r} "
+                                 f"({member.action}: {type(err).__name__}: {err}); leave it out of pruning "
+                                 f"(netadapt.exclude)") from err
     return kept
 
 
