@@ -115,8 +115,12 @@ def load_run_models(run_dir: Path):
     from netadapt.tasks import create_task
 
     cfg = load_config(run_dir / "config.yaml")
-    reference = create_model(_without_checkpoint(cfg))
-    reference.load_state_dict(read_checkpoint(run_dir / "checkpoints" / "reference.pt")["state_dict"])
+    saved = run_dir / "checkpoints" / "reference.pt"
+    if saved.is_file():
+        reference = create_model(_without_checkpoint(cfg))
+        reference.load_state_dict(read_checkpoint(saved)["state_dict"])
+    else:  # a run's shipped outputs, without its checkpoints: the config's model.checkpoint is the reference
+        reference = create_model(cfg)
     final_payload = read_checkpoint(run_dir / "final.pt")
     example = torch.zeros(1, 3, *cfg.input_size)
     final = restore_pruned(reference, final_payload["extra"].get("prune_history", []), example)
