@@ -66,6 +66,20 @@ def _cmd_groups(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_report(args: argparse.Namespace) -> int:
+    from netadapt.app.report import write_index, write_report
+    from netadapt.errors import RunError
+
+    path = Path(args.run_dir)
+    if (path / "config.yaml").is_file():
+        print(f"wrote {write_report(path, args.out)}")
+    elif path.is_dir():
+        print(f"wrote {write_index(path, args.out)}")
+    else:
+        raise RunError(f"{path}: no such run directory")
+    return 0
+
+
 def _cmd_train(args: argparse.Namespace) -> int:
     from netadapt.app.reference import train_reference
     from netadapt.runs.config import load_config
@@ -231,6 +245,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--what", default="all", choices=["channels", "trajectory", "examples", "all"])
     p.add_argument("--out", default=None, help="output PNG (with --what channels or trajectory)")
     p.set_defaults(func=_cmd_plot)
+
+    p = sub.add_parser("report", help="write a run's report.html (one self-contained page), or an index of the "
+                                      "runs in a folder")
+    p.add_argument("run_dir", help="a run directory, or a folder of them (then RUN_DIR/index.html)")
+    p.add_argument("--out", default=None, help="output HTML file (default: RUN_DIR/report.html or index.html)")
+    p.set_defaults(func=_cmd_report)
 
     p = sub.add_parser("export", help="write a checkpoint as an ONNX model")
     p.add_argument("checkpoint", help="checkpoint file (final.pt, ...)")

@@ -5,6 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from netadapt.app.plots import plot_run
+from netadapt.app.report import write_report
 from netadapt.oracles import create_oracle
 from netadapt.pruning.engine import NetAdapt, NetAdaptResult
 from netadapt.runs.checkpoint import create_model
@@ -20,6 +21,7 @@ def run_experiment(cfg: RunConfig, out_dir: str | Path, resume: bool = False, fo
     engine = NetAdapt(model, create_task(cfg), create_oracle(cfg), cfg, progress=progress)
     result = engine.run(out_dir, resume=resume, force=force)
     plot_run(out_dir, "all")
+    write_report(out_dir)
     return result
 
 
@@ -50,5 +52,6 @@ def format_summary(summary: dict, out_dir: str | Path) -> str:
     lines.append("  test split metrics (before -> after):")
     for key, value in summary["test_before"].items():
         lines.append(f"    {key:<8} {value:>8.4f} -> {summary['test_after'][key]:>8.4f}")
-    lines.append(f"  outputs in {out_dir}: final.pt, final.onnx, widths.json, channels.png, trajectory.png")
+    lines.append(f"  outputs in {out_dir}: final.pt, final.onnx, widths.json, channels.png, trajectory.png, "
+                 f"report.html")
     return "\n".join(lines)
