@@ -26,6 +26,7 @@ from __future__ import annotations
 import argparse
 import copy
 import dataclasses
+import json
 import statistics
 import sys
 import time
@@ -122,6 +123,30 @@ def fine_tuned(work: Path, c: Candidate, seed: int, cfg, task, reference, recipe
     return model
 
 
+def _same_network(c: Candidate, row: dict, reference, example, na) -> bool:
+    """Whether an earlier row's baseline network (rebuilt from its knob) has the candidate's widths."""
+    if row["family"] != c.family or c.family not in ("uniform", "global_l2") or row["knob"] is None:
+        return False
+    if c.family == "uniform":
+        other = uniformly_pruned(reference, example, row["knob"], na.granularity, na.min_channels)
+    else:
+        other = prune_to(reference, example,
+                         global_l2_widths(reference, example, row["knob"], na.granularity, na.min_channels))
+    widths = [g.width for g in channel_groups(c.start, example)]
+    return widths == [g.width for g in channel_groups(other, example)]
+
+
+def _earlier_rows(path: str | None, steps: int, test_samples: int) -> dict:
+    """{(name, knob): row} of an earlier head-to-head JSON made with the same steps and test split."""
+    if path is None:
+        return {}
+    data = json.loads(Path(path).read_text())
+    if data["steps"] != steps or data["test_samples"] != test_samples:
+        raise SystemExit(f"--reuse-scores {path}: made with {data['steps']} steps and {data['test_samples']} test "
+                         f"scenes, not {steps} and {test_samples}")
+    return {(r["name"], None if r["knob"] is None else round(r["knob"], 6)): r for r in data["rows"]}
+
+
 def verdict(rows: list[dict], metric: str) -> dict:
     """The issue's targets, each met or missed: speedup and metric lost against the reference, and the margin
     over the best baseline at NetAdapt's latency against twice the larger seed spread."""
@@ -184,6 +209,10 @@ def main() -> None:
     parser.add_argument("--deciding-only", action="store_true",
                         help="only the reference and the networks that decide the verdict (no curves): "
                              "writes head-to-head-deciding.json")
+    parser.add_argument("--reuse-scores", default=None, metavar="JSON",
+                        help="take the baselines' test scores from an earlier head-to-head JSON of the same reference, "
+                             "steps and test split (rows matched by name and knob) instead of fine-tuning them "
+                             "again; they are still rebuilt, and timed in this sitting")
     parser.add_argument("--work", default="runs/head-to-head", help="folder for the fine-tuned networks (resume)")
     parser.add_argument("--out", default="benchmarks/results/head-to-head", help="folder for the JSON and figure")
     args = parser.parse_args()
@@ -203,14 +232,23 @@ def main() -> None:
     if args.deciding_only:
         todo = [c for c in todo if c.family == "reference" or c.name == "NetAdapt final"
                 or c.name.endswith("(at NetAdapt's latency)")]
+    earlier = _earlier_rows(args.reuse_scores, args.steps, args.test_samples)
     for c in todo:
         scores = []
-        for seed in range(c.seeds):
+        reused = next((r for r in earlier.values() if _same_network(c, r, reference, example, cfg.netadapt)), None)
+        if reused is not None and c.family in ("uniform", "global_l2", "published"):
+            model = copy.deepcopy(c.start).eval()  # the same network, for timing; its scores from the earlier run
+            keys = [k[5:] for k in reused if k.startswith("test_") and k.endswith("_seeds")]
+            scores = [{k[:-6]: reused[f"test_{k}"][i] for k in keys} for i in range(len(reused[f"test_{keys[0]}"]))]
+            print(f"{c.name}: test scores reused from {args.reuse_scores}")
+        for seed in range(c.seeds if not scores else 0):
             model = fine_tuned(work, c, seed, cfg, task, reference, recipe).eval()
             scores.append(task.evaluate(model, "test"))
         models.append(model)
         keys = scores[0].keys()
-        row = {"name": c.name, "family": c.family, "knob": c.knob, "seeds": c.seeds,
+        row = {"name": c.name, "family": c.family, "knob": c.knob, "seeds": len(scores),
+               "scores_reused_from": args.reuse_scores if reused is not None and not c.family == "netadapt"
+               and c.family != "reference" else None,
                "predicted_ms": table.resource(model) if table is not None else None,
                "widths": {g.name: g.width for g in channel_groups(model, example)}}
         for k in keys:
