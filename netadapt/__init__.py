@@ -16,6 +16,7 @@ bound_onednn_cache()  # before torch builds its first convolution kernel in this
 import netadapt.models  # noqa: E402,F401  (registers fastdepth, unet)
 import netadapt.oracles  # noqa: E402,F401  (registers macs, params, latency, lut)
 import netadapt.pruning.executors  # noqa: E402,F401  (registers sequential, ray)
+import netadapt.runs.targets  # noqa: E402,F401  (registers targets: resource.targets)
 import netadapt.tasks  # noqa: E402,F401  (registers depth, segmentation)
 from netadapt.errors import ConfigError, DataError, ModelError, NetadaptError, RunError  # noqa: E402
 from netadapt.latency.build_lut import build_lut  # noqa: E402

@@ -66,10 +66,13 @@ def plot_channels(run_dir: str | Path, out: str | Path | None = None) -> Path:
 
 
 def plot_trajectory(run_dir: str | Path, out: str | Path | None = None) -> Path:
-    """The held-out metric against the resource, per iteration, with the uniform-width baseline."""
+    """The held-out metric against the resource, per iteration, with the uniform-width baseline; for a run with
+    several targets, one panel per target."""
     run_dir = Path(run_dir)
     summary = _read_json(run_dir / "summary.json")
     history = read_rows(run_dir / "history.csv")
+    if summary.get("targets"):
+        return _plot_targets(run_dir, summary, history, out)
     metric = summary["metric"]
     key = f"val_{metric}"
     xs = [summary["resource_before"]] + [row["resource"] for row in history]
@@ -102,6 +105,31 @@ def plot_trajectory(run_dir: str | Path, out: str | Path | None = None) -> Path:
     ax.set_title(f"NetAdapt trajectory, target {target}" if target else "NetAdapt trajectory",
                  fontsize=10 if target else None)
     ax.legend(frameon=False, fontsize=8)
+    return _save(fig, Path(out) if out else run_dir / "trajectory.png")
+
+
+def _plot_targets(run_dir: Path, summary: dict, history: list[dict], out: str | Path | None) -> Path:
+    """One panel per target: the held-out metric against that target's resource, its budget marked."""
+    targets = summary["targets"]
+    metric = summary["metric"]
+    ys = [summary["val_before"][metric]] + [row[f"val_{metric}"] for row in history]
+    fig, axes = plt.subplots(1, len(targets), figsize=(4.2 * len(targets), 3.8), squeeze=False)
+    for ax, t in zip(axes[0], targets):
+        xs = [t["before"]] + [row.get(f"resource_{t['name']}") for row in history]
+        ax.plot(xs, ys, "o-", color="#2b6cb0", label="NetAdapt (short-term fine-tuned)")
+        ax.scatter([t["after"]], [summary["test_after"][metric]], marker="*", s=120, color="#2f855a", zorder=5,
+                   label="final (test split)")
+        ax.axvline(t["budget"], color="grey" if t["met"] else "#c53030", ls=":", lw=1.2,
+                   label="budget" if t["met"] else "budget (not met)")
+        if t["unit"] != "ms":
+            ax.xaxis.set_major_formatter(matplotlib.ticker.EngFormatter(unit=""))
+        ax.invert_xaxis()
+        ax.set_xlabel(f"{t['unit']} ({t['name']}: {t.get('target') or t['oracle']})", fontsize=8)
+        ax.set_title(f"{t['name']}: {'met' if t['met'] else 'NOT met'}", fontsize=10)
+    axes[0][0].set_ylabel(f"{metric} (val split)")
+    axes[0][0].legend(frameon=False, fontsize=7)
+    fig.suptitle("NetAdapt trajectory on every target", fontsize=11)
+    fig.tight_layout()
     return _save(fig, Path(out) if out else run_dir / "trajectory.png")
 
 

@@ -16,9 +16,11 @@ def profile_config(cfg: Any, oracle: str | None = None) -> dict:
     """The JSON object of DESIGN.md: total, encoder, decoder, layers, and resource from the chosen oracle."""
     model = create_model(cfg)
     report = count_complexity(model, tuple(cfg.input_size)).to_json()
-    name = oracle or cfg.resource.oracle
+    name = oracle or ("targets" if cfg.resource.targets else cfg.resource.oracle)
     try:
-        chosen = create_oracle(cfg, name)
+        chosen = create_oracle(cfg, oracle)
+        if hasattr(chosen, "bind"):
+            chosen.bind(model)  # resource.targets: the budgets against this model
         report["resource"] = {chosen.name: chosen.resource(model), "unit": chosen.unit}
     except NetadaptError as err:  # weights and MACs stand; the oracle says what it lacks and how to fix it
         report["resource"] = {name: None, "unit": None, "error": str(err)}
@@ -26,6 +28,9 @@ def profile_config(cfg: Any, oracle: str | None = None) -> dict:
     target = oracle_target(chosen)
     if target is not None:
         report["target"] = target
+    if hasattr(chosen, "summary"):  # resource.targets: the model priced on every target
+        report["targets"] = [{k: t[k] for k in ("name", "oracle", "unit", "target", "before", "budget")}
+                             for t in chosen.summary(model, model)]
     return report
 
 
@@ -64,4 +69,8 @@ def format_profile(report: dict, title: str = "") -> str:
         return "\n".join(lines)
     target = f", target {report['target']}" if report.get("target") else ""
     lines.append(f"resource ({name}{target}): {_si(resource[name])} {resource['unit']}")
+    for t in report.get("targets") or []:
+        where = f" ({t['target']})" if t.get("target") else ""
+        lines.append(f"  target {t['name']}{where}: {_si(t['before'])} {t['unit']}, budget {_si(t['budget'])} "
+                     f"{t['unit']}")
     return "\n".join(lines)

@@ -42,6 +42,10 @@ def format_summary(summary: dict, out_dir: str | Path) -> str:
         f"  resource   {_fmt(before, unit):>16} -> {_fmt(after, unit):>16}   ({before / max(after, 1e-12):.2f}x, "
         f"budget {_fmt(summary['budget'], unit)})",
     ]
+    for t in summary.get("targets") or []:
+        lines.append(f"    {t['name']:<10} {_fmt(t['before'], t['unit']):>14} -> {_fmt(t['after'], t['unit']):>14}   "
+                     f"budget {_fmt(t['budget'], t['unit'])}: {'met' if t['met'] else 'NOT met'}"
+                     + (f"  ({t['target']})" if t.get("target") else ""))
     if summary.get("budget_met") is False:
         lines.append(f"  BUDGET NOT MET: {summary.get('stop_reason', 'the run stopped above its budget')}")
     if summary.get("latency_before_ms") is not None:

@@ -61,6 +61,8 @@ def create_oracle(cfg: Any, name: str | None = None) -> Oracle:
         (3.91..., 'ms')
         >>> netadapt.create_oracle(cfg, "macs").resource(model)   # MACs at the config's input size
     """
+    if name is None and getattr(cfg.resource, "targets", ()):
+        name = "targets"  # resource.targets: the set of them (netadapt.runs.targets)
     return ORACLES.get(name or cfg.resource.oracle)(cfg)
 
 

@@ -168,6 +168,7 @@ class NetAdapt:
         self._paired = (PairedRule(r.confidence, r.min_rounds, r.max_rounds, r.round_calls)
                         if getattr(oracle, "block_timer", None) is not None else None)
         self._macs = MacsOracle(tuple(config.input_size))  # where the paired width search starts
+        self._target_values: dict[tuple, dict[str, float]] = {}  # resource.targets: each proposal's per target
         # resource.confirm: the oracle proposes, this machine's measured latency confirms each saving
         self._confirmer = LatencyOracle(tuple(config.input_size), r.backend, r.device, r.threads, r.warmup,
                                         r.repeats) if r.confirm else None
@@ -188,10 +189,18 @@ class NetAdapt:
         return smallest
 
     def _check_budget(self, model: nn.Module, initial: float) -> float:
-        budget = parse_budget(self.cfg.resource.budget).resolve(initial, self.oracle.unit)
+        fixed = getattr(self.oracle, "fixed_budget", None)
+        budget = fixed if fixed is not None else parse_budget(self.cfg.resource.budget).resolve(initial,
+                                                                                                  self.oracle.unit)
         if budget >= initial:
             return budget
-        floor = self._resource(self._smallest(model))
+        smallest = self._smallest(model)
+        floor = self._resource(smallest)
+        if budget < floor and hasattr(self.oracle, "summary"):
+            out = [t for t in self.oracle.summary(model, smallest) if not t["met"]]
+            raise ConfigError("resource.targets: not reachable: " + "; ".join(
+                f"the smallest network costs {t['after']:.4g} {t['unit']} on {t['name']}, above its budget "
+                f"{t['budget']:.4g}" for t in out) + "; raise those budgets or lower netadapt.min_channels")
         if budget < floor:
             raise ConfigError(
                 f"resource.budget: not reachable: the smallest network (every group at "
@@ -253,8 +262,14 @@ class NetAdapt:
                                              self.na.min_channels, hint.width if hint is not None else None)
             else:
                 choice = search_width(model, group, target, price, self.na.granularity, self.na.min_channels)
-            if choice is not None:
-                proposals.append(Proposal(iteration, group.name, index, choice.width, choice.resource))
+            if choice is None:
+                continue
+            if hasattr(self.oracle, "no_worse"):  # resource.targets: no target may go up
+                pruned = pruned_copy(model, group, choice.width)
+                if not self.oracle.no_worse(pruned, model):
+                    continue
+                self._target_values[(iteration, group.name, choice.width)] = self.oracle.values(pruned)
+            proposals.append(Proposal(iteration, group.name, index, choice.width, choice.resource))
         return proposals
 
     def _sampler(self, parent: nn.Module) -> PairedSampler:
@@ -314,6 +329,9 @@ class NetAdapt:
         rd = RunDir(Path(out_dir))
         rd.prepare(resume=resume, force=force, config_text=dump_config(self.cfg))
         rd.write_env(self.cfg.resource.threads)
+        bind = getattr(self.oracle, "bind", None)
+        if bind is not None:
+            bind(self.model)  # resource.targets: each budget against the reference
         initial = self._resource(self.model)  # the resource does not depend on the weights
         budget = self._check_budget(self.model, initial)
         reference = self._reference(rd)
@@ -491,6 +509,12 @@ class NetAdapt:
             close = getattr(results, "close", None)
             if close is not None:
                 close()  # an interrupted iteration stops the proposals still running
+        if self._target_values:  # a column per target on this iteration's proposals
+            for r in rows:
+                values = self._target_values.get((r["iteration"], r["group"], int(r["width"])))
+                if values is not None and r["parent"] == parent:
+                    r.update({f"resource_{name}": v for name, v in values.items()})
+            rd.write_proposals(rows)
         if best is None:
             raise RunError(f"iteration {iteration}: every proposal failed; see proposals.csv for the errors")
         _, group_name, width, _ = best
@@ -506,6 +530,9 @@ class NetAdapt:
         row.update({f"val_{k}": v for k, v in payload["extra"]["metrics"].items()})
         if sampler is not None:  # what the paired width search cost
             row.update(parent_resource=resource, timed_rounds=sampler.rounds_timed, search_seconds=round(search, 2))
+        values = getattr(self.oracle, "values", None)
+        if values is not None and hasattr(self.oracle, "no_worse"):
+            row.update({f"resource_{name}": v for name, v in values(model).items()})
         if chosen in measured:  # both figures for the kept cut: what the oracle said, what this machine measured
             row.update(predicted_saving=(resource - chosen.resource) / resource, measured_saving=measured[chosen][0],
                        confirmed=measured[chosen][1])
@@ -667,5 +694,7 @@ class NetAdapt:
             "latency_before_ms": latency[0], "latency_after_ms": latency[1],
             "latency_measured_on": self._timer().target,
         }
+        if hasattr(self.oracle, "summary"):  # resource.targets: each before, after and against its budget
+            summary["targets"] = self.oracle.summary(reference, current)
         write_json_atomic(rd.file("summary.json"), summary)
         return summary

@@ -18,6 +18,7 @@ from netadapt.errors import ConfigError
 from netadapt.schema import from_dict, to_dict
 
 __all__ = [
+    "TargetConfig",
     "ModelConfig",
     "DataConfig",
     "ResourceConfig",
@@ -68,6 +69,28 @@ class DataConfig:
 
 
 @dataclass(frozen=True)
+class TargetConfig:
+    """One entry of `resource.targets`: a named oracle with its own budget. `table`, `backend`, `device` and
+    `threads` default to the `resource:` keys of the same name."""
+
+    name: str
+    oracle: str
+    budget: float | str
+    table: str | None = None
+    backend: Literal["onnxruntime", "torch"] | None = None
+    device: Literal["cpu", "cuda"] | None = None
+    threads: int | None = field(default=None, metadata={"min": 1})
+
+    def __post_init__(self):
+        from netadapt.runs.budget import parse_budget
+
+        try:
+            parse_budget(self.budget)
+        except ConfigError as err:
+            raise ConfigError(str(err).replace("resource.budget", "budget")) from None
+
+
+@dataclass(frozen=True)
 class ResourceConfig:
     """`resource:` which oracle measures a network, and the budget to prune to."""
 
@@ -84,6 +107,7 @@ class ResourceConfig:
     max_rounds: int = field(default=12, metadata={"min": 2})
     round_calls: int = field(default=10, metadata={"min": 1})
     confirm: bool = False
+    targets: tuple[TargetConfig, ...] = ()
 
     def __post_init__(self):
         from netadapt.latency.paired import CONFIDENCES
@@ -288,10 +312,30 @@ def _check_cross_keys(cfg: RunConfig) -> None:
         raise ConfigError(
             f"resource.oracle: unknown oracle {cfg.resource.oracle!r} (registered: {', '.join(list_oracles())})"
         )
+    _check_targets(cfg.resource.targets, list_oracles())
     if cfg.executor.name not in list_executors():
         raise ConfigError(
             f"executor.name: unknown executor {cfg.executor.name!r} (registered: {', '.join(list_executors())})"
         )
+
+
+def _check_targets(targets: tuple[TargetConfig, ...], oracles: list[str]) -> None:
+    """resource.targets: unique names, known oracles (not another target list), a table for each lut."""
+    seen = set()
+    for i, t in enumerate(targets):
+        where = f"resource.targets[{i}]"
+        if not t.name or not t.name.replace("_", "").replace("-", "").isalnum():
+            raise ConfigError(f"{where}.name: {t.name!r} must be a word (letters, digits, - or _): it names the "
+                              f"target's columns in history.csv")
+        if t.name in seen:
+            raise ConfigError(f"{where}.name: {t.name!r} is used twice; give each target its own name")
+        seen.add(t.name)
+        if t.oracle not in oracles or t.oracle == "targets":
+            allowed = ", ".join(o for o in oracles if o != "targets")
+            raise ConfigError(f"{where}.oracle: unknown oracle {t.oracle!r} (registered: {allowed})")
+        if t.oracle == "lut" and not t.table:
+            raise ConfigError(f"{where}.table: target {t.name!r} uses the lut oracle and needs its table "
+                              f"(latency_tables/NAME.csv)")
 
 
 def _check_task_metric(cfg: RunConfig, spec_task) -> None:
