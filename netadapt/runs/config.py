@@ -308,9 +308,10 @@ def _check_cross_keys(cfg: RunConfig) -> None:
         check_factory_spec(cfg.task.factory, "task.factory")
     else:
         _check_task_metric(cfg, get_task_spec(cfg.task.name))
-    if cfg.resource.oracle not in list_oracles():
+    oracles = [o for o in list_oracles() if o != "targets"]  # "targets" is what resource.targets makes
+    if cfg.resource.oracle not in oracles and not (cfg.resource.oracle == "targets" and cfg.resource.targets):
         raise ConfigError(
-            f"resource.oracle: unknown oracle {cfg.resource.oracle!r} (registered: {', '.join(list_oracles())})"
+            f"resource.oracle: unknown oracle {cfg.resource.oracle!r} (registered: {', '.join(oracles)})"
         )
     _check_targets(cfg.resource.targets, list_oracles())
     if cfg.executor.name not in list_executors():
