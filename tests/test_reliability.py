@@ -25,6 +25,7 @@ import torch
 from toys import TinyEncoderDecoder, ToyTask
 
 from netadapt import interrupt
+from netadapt.app.cli import BUDGET_NOT_MET
 from netadapt.errors import ConfigError, ModelError
 from netadapt.interrupt import Interrupted, deferred, handle_signals
 from netadapt.io import (
@@ -585,6 +586,7 @@ model: {name: toy}
 task: {name: toy, metric: score}
 resource: {oracle: macs, budget: 0.5, warmup: 0, repeats: 2}
 pretrain: {steps: 4, batch_size: 8}
+# Three iterations of 10% do not reach the 0.5 budget, on purpose (short): a finished run exits 3, BUDGET_NOT_MET.
 netadapt:
   granularity: 2
   min_channels: 2
@@ -683,6 +685,9 @@ def outcome(out: Path) -> dict:
     return result
 
 
+FINISHED = BUDGET_NOT_MET  # the toy config's finished run: every output written, above its budget by design
+
+
 @pytest.fixture(scope="module")
 def toy_cli(tmp_path_factory):
     return ToyCli(tmp_path_factory.mktemp("toy-cli"))
@@ -692,7 +697,7 @@ def toy_cli(tmp_path_factory):
 def clean_cli_run(toy_cli):
     out = toy_cli.folder / "clean"
     rc, err = toy_cli.run(out)
-    assert rc == 0, err
+    assert rc == FINISHED, err
     return outcome(out)
 
 
@@ -705,7 +710,7 @@ def test_sigkill_at_five_moments_then_resume_reaches_the_uninterrupted_widths(to
     assert kills[1]["last_event"].startswith("slow-write iter-") and kills[1]["temp_files"]  # a half-written file
     assert kills[2]["last_event"] == "finetune long-term"
     rc, err = toy_cli.run(out, "--resume")
-    assert rc == 0, err
+    assert rc == FINISHED, err
     assert "netadapt: note: took over the lock of pid " in err
     assert outcome(out) == clean_cli_run
     assert temp_files(out) == [] and not (out / LOCK_NAME).exists()
@@ -727,7 +732,7 @@ def test_sigterm_stops_cleanly_the_lock_refuses_a_second_run_and_resume_matches(
                                     f"netadapt run {toy_cli.config} --out {out} --resume")
     assert not (out / LOCK_NAME).exists() and not (out / "final.pt").exists() and temp_files(out) == []
     rc, err = toy_cli.run(out, "--resume")
-    assert rc == 0, err
+    assert rc == FINISHED, err
     assert outcome(out) == clean_cli_run
 
 
@@ -775,5 +780,5 @@ def test_sigkill_at_many_random_moments(toy_cli, clean_cli_run):
         plan = [rng.choice(["random", "random", "checkpoint-write", "long-term"]) for _ in range(6)]
         kills = toy_cli.kill_chain(out, plan, rng, max_delay=4.0)
         rc, err = toy_cli.run(out, *(("--resume",) if (out / "config.yaml").exists() else ()))
-        assert rc == 0, (kills, err)
+        assert rc == FINISHED, (kills, err)
         assert outcome(out) == clean_cli_run, kills
