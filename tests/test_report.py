@@ -8,7 +8,7 @@ import subprocess
 import pytest
 
 from netadapt.app.cli import main
-from netadapt.app.report import _fmt_resource, _num
+from netadapt.app.report import _num, format_resource
 
 BROWSER = next((shutil.which(b) for b in ("chromium", "chromium-browser", "google-chrome") if shutil.which(b)), None)
 
@@ -70,9 +70,9 @@ def test_the_report_renders_in_chromium_with_the_summarys_numbers(run_dir, tmp_p
     summary = json.loads((run_dir / "summary.json").read_text())
     shown = dict(re.findall(r'<span data-key="([^"]+)">([^<]*)</span>', dom))
     unit = summary["unit"]
-    assert shown["resource_before"] == _fmt_resource(summary["resource_before"], unit)
-    assert shown["resource_after"] == _fmt_resource(summary["resource_after"], unit)
-    assert shown["budget"] == _fmt_resource(summary["budget"], unit)
+    assert shown["resource_before"] == format_resource(summary["resource_before"], unit)
+    assert shown["resource_after"] == format_resource(summary["resource_after"], unit)
+    assert shown["budget"] == format_resource(summary["budget"], unit)
     assert shown["latency_before_ms"] == f"{summary['latency_before_ms']:.3f} ms"
     assert shown["latency_after_ms"] == f"{summary['latency_after_ms']:.3f} ms"
     for key, value in summary["test_after"].items():

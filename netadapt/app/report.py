@@ -21,7 +21,7 @@ from netadapt.errors import RunError
 from netadapt.io import write_bytes_atomic
 from netadapt.runs.rundir import read_rows
 
-__all__ = ["write_report", "write_index", "render_report", "verdict_line"]
+__all__ = ["write_report", "write_index", "render_report", "verdict_line", "format_resource"]
 
 FIGURES = (("trajectory.png", "Trajectory: the held-out metric against the resource, per iteration"),
            ("channels.png", "Channel profile: each layer's width before and after"),
@@ -70,7 +70,8 @@ def _num(value: Any, digits: int = 4) -> str:
     return html.escape(str(value))
 
 
-def _fmt_resource(value: float | None, unit: str) -> str:
+def format_resource(value: float | None, unit: str) -> str:
+    """A resource in its unit with an SI prefix (ms stay ms): '736.659 MMACs', '4.009 ms'."""
     if value is None:
         return "-"
     for scale, prefix in ((1e9, "G"), (1e6, "M"), (1e3, "k")):
@@ -105,7 +106,7 @@ def verdict_line(run_dir: Path) -> str:
     before, after = summary["resource_before"], summary["resource_after"]
     met = summary.get("budget_met", after <= summary["budget"])
     metric = summary["metric"]
-    return (f"{_fmt_resource(before, unit)} -> {_fmt_resource(after, unit)} ({before / max(after, 1e-12):.2f}x, "
+    return (f"{format_resource(before, unit)} -> {format_resource(after, unit)} ({before / max(after, 1e-12):.2f}x, "
             f"budget {'met' if met else 'NOT met'}), {metric} {summary['test_before'][metric]:.4f} -> "
             f"{summary['test_after'][metric]:.4f}, {summary['iterations']} iterations")
 
@@ -125,8 +126,8 @@ def _verdict(summary: dict | None, history: list[dict]) -> str:
     before, after = summary["resource_before"], summary["resource_after"]
     target = summary.get("target") or ("counted" if unit != "ms" else "target not recorded")
     rows = [("resource (" + html.escape(summary["oracle"]) + " oracle, " + html.escape(target) + ")",
-             _span("resource_before", _fmt_resource(before, unit)), _span("resource_after", _fmt_resource(after, unit)),
-             f"{before / max(after, 1e-12):.2f}x; budget {_span('budget', _fmt_resource(summary['budget'], unit))}")]
+             _span("resource_before", format_resource(before, unit)), _span("resource_after", format_resource(after, unit)),
+             f"{before / max(after, 1e-12):.2f}x; budget {_span('budget', format_resource(summary['budget'], unit))}")]
     if summary.get("latency_before_ms") is not None:
         lb, la = summary["latency_before_ms"], summary["latency_after_ms"]
         where = html.escape(summary.get("latency_measured_on") or "this machine")

@@ -5,7 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from netadapt.app.plots import plot_run
-from netadapt.app.report import write_report
+from netadapt.app.report import format_resource, write_report
 from netadapt.oracles import create_oracle
 from netadapt.pruning.engine import NetAdapt, NetAdaptResult
 from netadapt.runs.checkpoint import create_model
@@ -25,11 +25,7 @@ def run_experiment(cfg: RunConfig, out_dir: str | Path, resume: bool = False, fo
     return result
 
 
-def _fmt(value: float, unit: str) -> str:
-    for scale, prefix in ((1e9, "G"), (1e6, "M"), (1e3, "k")):
-        if abs(value) >= scale and unit != "ms":
-            return f"{value / scale:.3f} {prefix}{unit}"
-    return f"{value:.3f} {unit}"
+_fmt = format_resource  # the end screen and the report write a resource the same way
 
 
 def format_summary(summary: dict, out_dir: str | Path) -> str:
