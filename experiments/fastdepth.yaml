@@ -3,7 +3,9 @@
 # network (experiments/references/fastdepth.pt, recipe beside it), the CPU latency-table oracle, budget half the
 # initial latency, reductions of 2.5% of it decaying by 0.96 per iteration, then a long-term fine-tune.
 # What makes it fit two hours on a 2-core CPU (docs/flagship.md): each iteration screens every proposal after
-# BatchNorm re-estimation and fine-tunes the best 3 for 20 steps, distilling from the parent network.
+# BatchNorm re-estimation and fine-tunes the best 3 for 20 steps, distilling from the parent network. The screen
+# is corrected by what fine-tuning recovered for the same group before (screen_recovery), and one more proposal
+# per iteration goes to a group never fine-tuned yet (explore): docs/flagship.md measures why.
 name: fastdepth
 seed: 0
 device: auto
@@ -39,6 +41,8 @@ netadapt:
   selection: accuracy
   top_k: 3
   bn_batches: 4
+  screen_recovery: true
+  explore: 1
   short_term:
     steps: 20
     batch_size: 8

@@ -6,13 +6,14 @@ plugins (the registries), and the shared modules errors, schema, io, interrupt, 
 
 Importing it bounds oneDNN's kernel cache at 512 entries unless ONEDNN_PRIMITIVE_CACHE_CAPACITY is set (see
 netadapt.runs.memory): a long run's memory then stays flat. It also registers every built-in model, task,
-oracle and executor, so the registries are complete before any config is read.
+oracle, runtime and executor, so the registries are complete before any config is read.
 """
 
 from netadapt.runs.memory import bound_onednn_cache  # noqa: I001
 
 bound_onednn_cache()  # before torch builds its first convolution kernel in this process
 
+import netadapt.latency.runtimes  # noqa: E402,F401  (registers onnxruntime, openvino, torch)
 import netadapt.models  # noqa: E402,F401  (registers fastdepth, unet)
 import netadapt.oracles  # noqa: E402,F401  (registers macs, params, latency, lut)
 import netadapt.pruning.executors  # noqa: E402,F401  (registers sequential, ray)

@@ -157,3 +157,14 @@ def test_a_confirmed_table_cannot_steer_the_run_with_a_saving_the_machine_does_n
     assert row["group"] == "enc1.0+dec1.0" and bool(row["confirmed"]) is True
     assert row["measured_saving"] >= 0.05 and "predicted_saving" in result.history
     assert len(proposals) == 2
+
+
+def test_the_mac_hint_learns_each_groups_latency_per_mac_and_only_the_cost_changes(tmp_path, monkeypatch):
+    # The toy machine's latency counts output channels, not MACs, so the MAC hint starts off; scaled by what each
+    # group's last cut saved per MAC, later iterations start at the answer: the same widths for fewer rounds.
+    learned = _run(NoisyMachine(noise=0.0, drift=0.0), tmp_path, "learned")
+    monkeypatch.setattr(NetAdapt, "_learn_latency_per_mac", lambda self, *args: None)
+    raw = _run(NoisyMachine(noise=0.0, drift=0.0), tmp_path, "raw")
+    assert list(learned.history["widths"]) == list(raw.history["widths"])
+    assert learned.history["timed_rounds"].iloc[0] == raw.history["timed_rounds"].iloc[0]
+    assert learned.history["timed_rounds"].iloc[1:].sum() < raw.history["timed_rounds"].iloc[1:].sum()

@@ -276,7 +276,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("build-lut", help="measure a latency lookup table for the configured model and runtime")
     p.add_argument("config", help="experiment YAML file")
     _add_set(p)
-    p.add_argument("--backend", choices=["onnxruntime", "torch"], default=None,
+    p.add_argument("--backend", choices=["onnxruntime", "openvino", "torch"], default=None,
                    help="runtime to time under (default: resource.backend)")
     p.add_argument("--device", choices=["cpu", "cuda"], default=None, help="default: resource.device")
     p.add_argument("--threads", type=int, default=None, help="intra-op threads (default: resource.threads)")

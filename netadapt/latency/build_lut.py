@@ -38,6 +38,7 @@ from netadapt.latency.table import (
     signature_kind,
     table_paths,
 )
+from netadapt.plugins.runtimes import get_runtime
 
 __all__ = ["build_lut", "BuildOptions", "BuildReport", "model_template", "reference_widths", "couple_widths",
            "random_widths", "axis_points", "enumerate_signatures", "fit_calibration", "build_table", "write_bundle",
@@ -189,19 +190,12 @@ def enumerate_signatures(template: WidthsTemplate, widths: tuple[int, ...], gran
 # ---- measuring ----------------------------------------------------------------------------------------------
 def _timing_entries(sigs: list[LayerSignature], opts: BuildOptions, chunk: int = 24,
                     progress: Callable[[str], None] | None = None) -> list[TableEntry]:
+    runtime = get_runtime(opts.backend)
     entries = []
     for start in range(0, len(sigs), chunk):
         part = sigs[start:start + chunk]
-        if opts.backend == "onnxruntime":
-            from netadapt.latency.runtimes.onnx import signature_onnx, time_onnx_models
-
-            timings = time_onnx_models([signature_onnx(s) for s in part], opts.threads, opts.device,
-                                       opts.warmup, opts.repeats, opts.rounds, clock=signature_clock(opts))
-        else:
-            from netadapt.latency.runtimes.torch import signature_module, time_torch_models
-
-            timings = time_torch_models([signature_module(s) for s in part], [_input_shapes(s) for s in part],
-                                        opts.threads, opts.device, opts.warmup, opts.repeats, opts.rounds)
+        timings = runtime.time_signatures(part, opts.threads, opts.device, opts.warmup, opts.repeats, opts.rounds,
+                                          signature_clock(opts))
         entries += [TableEntry(s, t.median_ms, t.p10_ms, t.p90_ms, t.repeats) for s, t in zip(part, timings)]
         if progress is not None:
             progress(f"signatures {min(start + chunk, len(sigs))}/{len(sigs)}")
@@ -209,36 +203,21 @@ def _timing_entries(sigs: list[LayerSignature], opts: BuildOptions, chunk: int =
 
 
 def signature_clock(opts: BuildOptions) -> str:
-    """The clock signatures are timed on: kernel time where the runtime has a profiler (ONNX Runtime), else wall."""
-    return opts.signature_clock if opts.backend == "onnxruntime" else "wall"
-
-
-def _input_shapes(sig: LayerSignature) -> list[tuple[int, ...]]:
-    shape = (sig.batch, sig.in_channels, sig.height, sig.width)
-    if sig.op == "concat":
-        return [shape, (sig.batch, sig.out_channels, sig.height, sig.width)]
-    two = sig.op == "add" or (sig.op == "mul" and sig.fused != "bcast")
-    return [shape, shape] if two else [shape]
+    """The clock signatures are timed on: kernel time where the runtime reports per-node times (ONNX Runtime,
+    OpenVINO), else wall."""
+    return opts.signature_clock if opts.signature_clock in get_runtime(opts.backend).clocks else "wall"
 
 
 def measure_networks(cfg: Any, widths_list: list[tuple[int, ...]], opts: BuildOptions, chunk: int = 12,
                      space: ShapeSpace | None = None) -> list[float]:
     """Median end-to-end latency (ms) of the configured model at each widths, timed interleaved in chunks."""
     build = _builder(cfg, space)
+    runtime = get_runtime(opts.backend)
     out: list[float] = []
     for start in range(0, len(widths_list), chunk):
-        part = widths_list[start:start + chunk]
-        if opts.backend == "onnxruntime":
-            from netadapt.latency.runtimes.onnx import export_onnx, time_onnx_models
-
-            models = [export_onnx(build(w), tuple(cfg.input_size)) for w in part]
-            timings = time_onnx_models(models, opts.threads, opts.device, opts.warmup, opts.repeats, opts.rounds)
-        else:
-            from netadapt.latency.runtimes.torch import time_torch_models
-
-            shape = [(1, 3, *cfg.input_size)]
-            timings = time_torch_models([build(w) for w in part], [shape] * len(part), opts.threads,
-                                        opts.device, opts.warmup, opts.repeats, opts.rounds)
+        models = [build(w) for w in widths_list[start:start + chunk]]
+        timings = runtime.time_networks(models, tuple(cfg.input_size), opts.threads, opts.device, opts.warmup,
+                                        opts.repeats, opts.rounds)
         out += [t.median_ms for t in timings]
     return out
 
@@ -246,18 +225,11 @@ def measure_networks(cfg: Any, widths_list: list[tuple[int, ...]], opts: BuildOp
 def network_samples(cfg: Any, widths_list: list[tuple[int, ...]], opts: BuildOptions, repeats: int, rounds: int,
                     space: ShapeSpace | None = None) -> list[list[list[float]]]:
     """Wall-time samples [network][round][call] (ms) of the configured model at each widths, all timed round-robin
-    in one set (ONNX Runtime), so a drift of the shared machine touches every network alike."""
-    if opts.backend != "onnxruntime":
-        raise ConfigError("round-robin network sampling times ONNX Runtime sessions; use --backend onnxruntime")
-    from netadapt.latency.runtimes.onnx import export_onnx, ort_providers
-    from netadapt.latency.runtimes.ort_timer import make_session, sample_sessions
-
+    in one set, so a drift of the shared machine touches every network alike."""
     build = _builder(cfg, space)
-    provider = ort_providers(opts.device)
-    sessions = [make_session(export_onnx(build(w), tuple(cfg.input_size)), opts.threads, provider)
-                for w in widths_list]
-    samples, _ = sample_sessions(sessions, warmup=opts.warmup, repeats=repeats, rounds=rounds)
-    return samples
+    models = [build(w) for w in widths_list]
+    return get_runtime(opts.backend).network_samples(models, tuple(cfg.input_size), opts.threads, opts.device,
+                                                     opts.warmup, repeats, rounds)
 
 
 def calibration_widths(cfg: Any, count: int, seed: int, granularity: int, space: ShapeSpace | None = None
@@ -314,13 +286,7 @@ def default_table_path(cfg: Any, opts: BuildOptions) -> Path:
 
 
 def _backend_version(backend: str) -> str:
-    if backend == "onnxruntime":
-        import onnxruntime
-
-        return onnxruntime.__version__
-    import torch
-
-    return torch.__version__
+    return get_runtime(backend).version()
 
 
 def _options_text(cfg: Any) -> str:
@@ -358,7 +324,7 @@ _HOW_MEASURED = ("each signature timed alone as a one-kernel model (batch 1, int
                  "{repeats} calls after {warmup} warm-up calls; {clock}); whole-network latency = calibration "
                  "applied to the per-kind sums, fitted on {networks} whole networks measured end to end")
 _SESSIONS = {"kernel": "one at a time", "wall": "interleaved"}
-_CLOCK_WORDS = {"kernel": "ONNX Runtime profiler kernel time, layout reorders excluded, one session at a time",
+_CLOCK_WORDS = {"kernel": "the runtime's per-node kernel time, layout reorders excluded, one session at a time",
                 "wall": "wall time of the run call"}
 
 
@@ -395,12 +361,10 @@ def build_table(cfg: Any, opts: BuildOptions, out: str | Path | None = None,
     networks = calibration_widths(cfg, opts.calibration_networks, opts.seed, opts.granularity, space)
     if progress is not None:
         progress(f"whole networks for calibration: {len(networks)}")
-    if opts.backend == "onnxruntime":  # round-robin over all of them: a load drift touches every network alike
-        samples = network_samples(cfg, networks, opts, repeats=opts.calibration_rounds * 10,
-                                  rounds=opts.calibration_rounds, space=space)
-        measured = [float(np.median([v for block in s for v in block])) for s in samples]
-    else:
-        measured = measure_networks(cfg, networks, opts, space=space)
+    # round-robin over all of them: a load drift touches every network alike
+    samples = network_samples(cfg, networks, opts, repeats=opts.calibration_rounds * 10,
+                              rounds=opts.calibration_rounds, space=space)
+    measured = [float(np.median([v for block in s for v in block])) for s in samples]
     how = _HOW_MEASURED.format(repeats=opts.repeats, warmup=opts.warmup, networks=len(networks),
                                clock=_CLOCK_WORDS[signature_clock(opts)])
     table = LatencyTable(_meta(cfg, opts, "measured", how, space), entries)

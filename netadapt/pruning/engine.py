@@ -168,6 +168,9 @@ class NetAdapt:
         self._paired = (PairedRule(r.confidence, r.min_rounds, r.max_rounds, r.round_calls)
                         if getattr(oracle, "block_timer", None) is not None else None)
         self._macs = MacsOracle(tuple(config.input_size))  # where the paired width search starts
+        # Per group, the measured latency saving per unit of MAC saving at its last chosen cut: the paired search's
+        # MAC hint is scaled by it, so later iterations start near the answer (only the cost depends on it).
+        self._latency_per_mac: dict[str, float] = {}
         self._target_values: dict[tuple, dict[str, float]] = {}  # resource.targets: each proposal's per target
         # resource.confirm: the oracle proposes, this machine's measured latency confirms each saving
         self._confirmer = LatencyOracle(tuple(config.input_size), r.backend, r.device, r.threads, r.warmup,
@@ -256,10 +259,13 @@ class NetAdapt:
         for index, group in enumerate(groups):
             if sampler is not None:
                 required = (resource - target) / resource
-                hint = search_width(model, group, macs * (1 - required), self._macs.resource, self.na.granularity,
-                                    self.na.min_channels)
+                mac_required = min(required / self._latency_per_mac.get(group.name, 1.0), 0.95)
+                hint = search_width(model, group, macs * (1 - mac_required), self._macs.resource,
+                                    self.na.granularity, self.na.min_channels)
                 choice = search_width_paired(model, group, required, sampler, resource, self.na.granularity,
                                              self.na.min_channels, hint.width if hint is not None else None)
+                if choice is not None:
+                    self._learn_latency_per_mac(model, group, choice.width, macs, 1 - choice.resource / resource)
             else:
                 choice = search_width(model, group, target, price, self.na.granularity, self.na.min_channels)
             if choice is None:
@@ -271,6 +277,13 @@ class NetAdapt:
                 self._target_values[(iteration, group.name, choice.width)] = self.oracle.values(pruned)
             proposals.append(Proposal(iteration, group.name, index, choice.width, choice.resource))
         return proposals
+
+    def _learn_latency_per_mac(self, model: nn.Module, group: ChannelGroup, width: int, macs: float,
+                               saving: float) -> None:
+        """Remember what a cut of `group` to `width` saved in measured latency per unit of MAC saving."""
+        mac_saving = 1 - self._macs.resource(pruned_copy(model, group, width)) / macs
+        if mac_saving > 0 and saving > 0:
+            self._latency_per_mac[group.name] = saving / mac_saving
 
     def _sampler(self, parent: nn.Module) -> PairedSampler:
         """Paired comparisons against `parent`, timed in this sitting."""

@@ -77,7 +77,7 @@ class TargetConfig:
     oracle: str
     budget: float | str
     table: str | None = None
-    backend: Literal["onnxruntime", "torch"] | None = None
+    backend: Literal["onnxruntime", "openvino", "torch"] | None = None
     device: Literal["cpu", "cuda"] | None = None
     threads: int | None = field(default=None, metadata={"min": 1})
 
@@ -96,7 +96,7 @@ class ResourceConfig:
 
     oracle: str = "macs"
     table: str | None = None
-    backend: Literal["onnxruntime", "torch"] = "onnxruntime"
+    backend: Literal["onnxruntime", "openvino", "torch"] = "onnxruntime"
     device: Literal["cpu", "cuda"] = "cpu"
     threads: int = field(default=2, metadata={"min": 1})
     budget: float | str = 0.5

@@ -142,6 +142,12 @@ def environment(threads: int | None = None) -> dict:
         env["onnxruntime"] = onnxruntime.__version__
     except ImportError:
         env["onnxruntime"] = None
+    try:
+        from importlib.metadata import version
+
+        env["openvino"] = version("openvino")
+    except Exception:  # PackageNotFoundError: the openvino extra is not installed
+        env["openvino"] = None
     if threads is not None:
         env["resource_threads"] = threads
     from netadapt.version import __version__

@@ -18,7 +18,7 @@ from netadapt.errors import ConfigError
 from netadapt.latency.runtimes.ort_timer import Timing, summarize
 from netadapt.latency.signatures import LayerSignature
 
-__all__ = ["signature_module", "time_torch_models", "resolve_device"]
+__all__ = ["signature_module", "torch_samples", "time_torch_models", "torch_block_timer", "resolve_device"]
 
 
 class _Resize(nn.Module):
@@ -70,9 +70,11 @@ def _timed_call(module: nn.Module, inputs: list[torch.Tensor], device: torch.dev
     return (time.perf_counter_ns() - begin) / 1e6
 
 
-def time_torch_models(modules: list[nn.Module], input_shapes: list[list[tuple[int, ...]]], threads: int,
-                      device: str = "cpu", warmup: int = 5, repeats: int = 50, rounds: int = 5) -> list[Timing]:
-    """Time eval-mode modules interleaved in rounds under torch.inference_mode, like ort_timer.time_sessions."""
+def torch_samples(modules: list[nn.Module], input_shapes: list[list[tuple[int, ...]]], threads: int,
+                  device: str = "cpu", warmup: int = 5, repeats: int = 50, rounds: int = 5
+                  ) -> list[list[list[float]]]:
+    """Samples [module][round][call] in ms of eval-mode modules under torch.inference_mode, interleaved in rounds
+    like ort_timer.sample_sessions (one untimed call opens each block)."""
     dev = resolve_device(device)
     torch.set_num_threads(threads)
     generator = torch.Generator().manual_seed(0)
@@ -80,7 +82,7 @@ def time_torch_models(modules: list[nn.Module], input_shapes: list[list[tuple[in
     for module, shapes in zip(modules, input_shapes):
         inputs = [torch.randn(*s, generator=generator).to(dev) for s in shapes]
         prepared.append((module.eval().to(dev), inputs))
-    samples: list[list[float]] = [[] for _ in prepared]
+    samples: list[list[list[float]]] = [[] for _ in prepared]
     with torch.inference_mode():
         for module, inputs in prepared:
             for _ in range(warmup):
@@ -91,9 +93,15 @@ def time_torch_models(modules: list[nn.Module], input_shapes: list[list[tuple[in
         for count in per_round:
             for (module, inputs), out in zip(prepared, samples):
                 module(*inputs)
-                for _ in range(count):
-                    out.append(_timed_call(module, inputs, dev))
-    return [summarize(s) for s in samples]
+                out.append([_timed_call(module, inputs, dev) for _ in range(count)])
+    return samples
+
+
+def time_torch_models(modules: list[nn.Module], input_shapes: list[list[tuple[int, ...]]], threads: int,
+                      device: str = "cpu", warmup: int = 5, repeats: int = 50, rounds: int = 5) -> list[Timing]:
+    """Time eval-mode modules interleaved in rounds under torch.inference_mode, like ort_timer.time_sessions."""
+    samples = torch_samples(modules, input_shapes, threads, device, warmup, repeats, rounds)
+    return [summarize([v for block in s for v in block]) for s in samples]
 
 
 def torch_block_timer(module: nn.Module, input_shape: tuple[int, ...], threads: int, device: str = "cpu",
