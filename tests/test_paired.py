@@ -168,3 +168,13 @@ def test_the_mac_hint_learns_each_groups_latency_per_mac_and_only_the_cost_chang
     assert list(learned.history["widths"]) == list(raw.history["widths"])
     assert learned.history["timed_rounds"].iloc[0] == raw.history["timed_rounds"].iloc[0]
     assert learned.history["timed_rounds"].iloc[1:].sum() < raw.history["timed_rounds"].iloc[1:].sum()
+
+
+def test_a_measured_oracle_confirms_each_kept_cut_with_fresh_rounds_and_records_that_estimate(tmp_path):
+    # The search's rounds chose the width; fresh rounds, not selected on, say what the kept cut saves.
+    run = _run(NoisyMachine(noise=0.05, drift=0.3, seed=1), tmp_path, "noisy")
+    history = run.history
+    assert {"measured_saving", "predicted_saving", "confirmed"} <= set(history.columns)
+    expected = history["parent_resource"] * (1 - history["measured_saving"])
+    assert list(history["resource"].round(9)) == list(expected.round(9))
+    assert history["confirmed"].astype(bool).all()

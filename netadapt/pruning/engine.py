@@ -172,9 +172,15 @@ class NetAdapt:
         # MAC hint is scaled by it, so later iterations start near the answer (only the cost depends on it).
         self._latency_per_mac: dict[str, float] = {}
         self._target_values: dict[tuple, dict[str, float]] = {}  # resource.targets: each proposal's per target
-        # resource.confirm: the oracle proposes, this machine's measured latency confirms each saving
-        self._confirmer = LatencyOracle(tuple(config.input_size), r.backend, r.device, r.threads, r.warmup,
-                                        r.repeats) if r.confirm else None
+        # resource.confirm: the oracle proposes, this machine's measured latency confirms each saving. A measured
+        # oracle always confirms, with fresh rounds: the search stops at the first width whose rounds say it meets
+        # the step, and selection then favours the proposals that cut least, so the search's own estimates of the
+        # kept cuts are biased towards savings they do not have (docs/latency.md measures it).
+        if self._paired is not None:
+            self._confirmer = oracle
+        else:
+            self._confirmer = LatencyOracle(tuple(config.input_size), r.backend, r.device, r.threads, r.warmup,
+                                            r.repeats) if r.confirm else None
         self._confirm_rule = PairedRule(r.confidence, r.min_rounds, r.max_rounds, r.round_calls)
         self._log: Callable[[str], None] = (lambda msg: tqdm.write(msg)) if progress else (lambda msg: None)
 
@@ -536,9 +542,12 @@ class NetAdapt:
         kept = keep_indices(current, groups[chosen.group_index], chosen.width)
         model = pruned_copy(current, groups[chosen.group_index], kept)
         model.load_state_dict(payload["state_dict"])
+        kept_resource = chosen.resource
+        if sampler is not None and chosen in measured:  # a measured oracle: the fresh, unselected estimate
+            kept_resource = resource * (1 - measured[chosen][0])
         row = {"iteration": iteration, "group": chosen.group, "width": chosen.width,
                "widths": " ".join(str(w) for w in self._widths(model).values()),
-               "resource": chosen.resource, "target": target, "score": payload["extra"]["score"],
+               "resource": kept_resource, "target": target, "score": payload["extra"]["score"],
                "seconds": round(time.perf_counter() - start, 2)}
         row.update({f"val_{k}": v for k, v in payload["extra"]["metrics"].items()})
         if sampler is not None:  # what the paired width search cost

@@ -119,8 +119,9 @@ class ResourceConfig:
                               f"{', '.join(str(c) for c in CONFIDENCES)} (the paired latency test's one-sided "
                               f"confidence)")
         if self.confirm and self.oracle == "latency":
-            raise ConfigError("resource.confirm: the latency oracle measures every proposal already; confirm is "
-                              "for a table (oracle: lut) or a count (macs): set it to false")
+            raise ConfigError("resource.confirm: the latency oracle confirms every proposal it fine-tunes already "
+                              "(fresh paired rounds); confirm is for a table (oracle: lut) or a count (macs): set "
+                              "it to false")
         if self.max_rounds < self.min_rounds:
             raise ConfigError(f"resource.max_rounds: {self.max_rounds} is below resource.min_rounds "
                               f"({self.min_rounds}); raise it")
