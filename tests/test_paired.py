@@ -82,13 +82,13 @@ class AbsoluteReadings(NoisyMachine):
     block_timer = None
 
 
-def _run(oracle, tmp_path, name):
+def _run(oracle, tmp_path, name, **netadapt):
     cfg = config_from_dict({
         "input_size": [32, 32], "device": "cpu", "pretrain": {"steps": 0},
         "resource": {"budget": 0.65, "confidence": 0.99, "min_rounds": 5, "max_rounds": 400, "round_calls": 1},
         "netadapt": {"granularity": 4, "min_channels": 4, "initial_reduction": 0.0775, "decay": 1.0,
                      "max_iterations": 6, "short_term": {"steps": 1, "batch_size": 8, "lr": 0.01},
-                     "long_term": {"steps": 1, "batch_size": 8}}})
+                     "long_term": {"steps": 1, "batch_size": 8}, **netadapt}})
     if getattr(oracle, "block_timer", None) is None:
         oracle = _Priced(oracle)
     torch.manual_seed(0)
@@ -178,3 +178,15 @@ def test_a_measured_oracle_confirms_each_kept_cut_with_fresh_rounds_and_records_
     expected = history["parent_resource"] * (1 - history["measured_saving"])
     assert list(history["resource"].round(9)) == list(expected.round(9))
     assert history["confirmed"].astype(bool).all()
+
+
+def test_with_screening_only_the_groups_the_screen_ranks_first_are_measured(tmp_path):
+    # top_k: the screen ranks MAC-hinted widths; the paired search and the fresh confirmation run for the groups
+    # taken in that order only, and the run still reaches its budget on a noisy, drifting machine.
+    everything = _run(NoisyMachine(noise=0.0, drift=0.0), tmp_path, "all")
+    screened = _run(NoisyMachine(noise=0.0, drift=0.0), tmp_path, "screened", top_k=1, bn_batches=1)
+    noisy = _run(NoisyMachine(noise=0.05, drift=0.3, seed=1), tmp_path, "noisy", top_k=1, bn_batches=1)
+    assert screened.summary["budget_met"] is True and noisy.summary["budget_met"] is True
+    assert screened.history["timed_rounds"].sum() < everything.history["timed_rounds"].sum()
+    assert list(noisy.history["widths"]) == list(screened.history["widths"])
+    assert screened.history["confirmed"].astype(bool).all()

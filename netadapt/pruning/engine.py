@@ -256,9 +256,11 @@ class NetAdapt:
         return pricer_for(model, space=space)
 
     def _propose(self, model: nn.Module, groups: list[ChannelGroup], iteration: int, target: float,
-                 resource: float, sampler: PairedSampler | None = None) -> list[Proposal]:
+                 resource: float, sampler: PairedSampler | None = None, lazy: bool = False) -> list[Proposal]:
         """For each group, the largest width whose copy of `model` (at `resource`) gets to `target`: priced by
-        the oracle, or, on a measured oracle, measured paired with `model` by `sampler`."""
+        the oracle, or, on a measured oracle, measured paired with `model` by `sampler`. `lazy` (a measured
+        oracle with screening): the width the MAC count, scaled by the group's learned latency per MAC, says
+        meets the step, unmeasured; `_measure_screened` measures the ones the screen ranks first."""
         price = None if sampler is not None else (self._pricer(model) or self._resource)
         macs = self._macs.resource(model) if sampler is not None else None
         proposals = []
@@ -268,6 +270,10 @@ class NetAdapt:
                 mac_required = min(required / self._latency_per_mac.get(group.name, 1.0), 0.95)
                 hint = search_width(model, group, macs * (1 - mac_required), self._macs.resource,
                                     self.na.granularity, self.na.min_channels)
+                if lazy:
+                    if hint is not None:
+                        proposals.append(Proposal(iteration, group.name, index, hint.width, target))
+                    continue
                 choice = search_width_paired(model, group, required, sampler, resource, self.na.granularity,
                                              self.na.min_channels, hint.width if hint is not None else None)
                 if choice is not None:
@@ -456,13 +462,14 @@ class NetAdapt:
         start = time.perf_counter()
         groups = channel_groups(current, self.example.to(self.device), exclude=self.na.exclude)
         sampler = self._sampler(current) if self._paired is not None else None
-        proposals = self._propose(current, groups, iteration, target, resource, sampler)
+        lazy = sampler is not None and self.na.top_k is not None  # measure only what the screen ranks first
+        proposals = self._propose(current, groups, iteration, target, resource, sampler, lazy)
         step = resource - target
         for halving in range(1, MAX_HALVINGS + 1):
             if proposals:
                 break
             target = resource - step / 2 ** halving
-            proposals = self._propose(current, groups, iteration, target, resource, sampler)
+            proposals = self._propose(current, groups, iteration, target, resource, sampler, lazy)
             if proposals:
                 self._log(f"iteration {iteration}: no group can save {step:.4g} {self.oracle.unit}; step halved "
                           f"to {step / 2 ** halving:.4g} {self.oracle.unit}")
@@ -486,7 +493,18 @@ class NetAdapt:
         measured: dict[Proposal, tuple[float, bool]] = {}
         if self._confirmer is not None and to_run:
             spare = [p for p in proposals if p not in to_run and (p.group, p.width) not in done]
-            to_run, measured = self._confirm(current, groups, spare, to_run, screened, resource, target)
+            if lazy:
+                to_run, measured, target = self._measure_screened(current, groups, spare, to_run, screened,
+                                                                  resource, target, sampler)
+                if not measured:
+                    return None  # no group can make the step, even halved
+                replaced = {p.group for p in measured}
+                proposals = [p for p in proposals if p.group not in replaced] + list(measured)
+                screen_of = {p.group: value for p, value in screened.items()}
+                screened.update({q: screen_of[q.group] for q in measured if q.group in screen_of})
+                to_run = [p for p in to_run if (p.group, p.width) not in done]
+            else:
+                to_run, measured = self._confirm(current, groups, spare, to_run, screened, resource, target)
             touched = {(p.group, p.width) for p in measured}
             rows = [r for r in rows if not (r["iteration"] == iteration and r["parent"] == parent
                                             and (r["group"], int(r["width"])) in touched)]
@@ -601,6 +619,50 @@ class NetAdapt:
             return None
         index = next((p.group_index for p in proposals if p.group == extra["group"]), len(proposals))
         return (float(extra["score"]), extra["group"], int(extra["width"]), index)
+
+    def _measure_screened(self, current: nn.Module, groups: list[ChannelGroup], spare: list[Proposal],
+                          to_run: list[Proposal], screened: dict, resource: float, target: float,
+                          sampler: PairedSampler):
+        """A measured oracle with screening: in the screen's order (the proposals to fine-tune, then the rest by
+        screening score), find each group's width by the paired search (from its screened width), and confirm
+        its saving with fresh rounds, until as many as `to_run` are confirmed. Returns those proposals (at the
+        measured widths), {proposal: (fresh saving, confirmed)} for every one measured, and the target; where no
+        group can make the step the step is halved, as for the whole iteration. If none confirms, the searched
+        ones stand, recorded as unconfirmed."""
+        confirm = PairedSampler(self.oracle.block_timer(copy.deepcopy(current).cpu().eval()),
+                                lambda m: self.oracle.block_timer(m.cpu().eval()), self._confirm_rule)
+        order = list(to_run) + sorted(spare, key=lambda p: screened.get(p, (-math.inf,))[0], reverse=True)
+        macs = self._macs.resource(current)
+        step = resource - target
+        for halving in range(MAX_HALVINGS + 1):
+            target = resource - step / 2 ** halving
+            required = step / 2 ** halving / resource
+            measured, keep = {}, []
+            for p in order:
+                if len(keep) == len(to_run):
+                    break
+                group = groups[p.group_index]
+                choice = search_width_paired(current, group, required, sampler, resource, self.na.granularity,
+                                             self.na.min_channels, p.width)
+                if choice is None:
+                    continue
+                self._learn_latency_per_mac(current, group, choice.width, macs, 1 - choice.resource / resource)
+                q = Proposal(p.iteration, p.group, p.group_index, choice.width, choice.resource)
+                verdict = confirm.saving(lambda q=q: pruned_copy(current, groups[q.group_index], q.width),
+                                         (q.group, q.width), required)
+                measured[q] = (verdict.mean, verdict.meets)
+                if verdict.meets:
+                    keep.append(q)
+            if measured:
+                break
+            self._log(f"iteration {p.iteration}: no screened group can save {step / 2 ** halving:.4g} "
+                      f"{self.oracle.unit} by measurement; step halved")
+        if not keep:
+            keep = list(measured)[: len(to_run)]
+            if keep:
+                self._log(f"iteration {keep[0].iteration}: no searched width's saving is confirmed by fresh "
+                          f"rounds; fine-tuning the searched ones, recorded as unconfirmed")
+        return keep, measured, target
 
     def _confirm(self, current: nn.Module, groups: list[ChannelGroup], spare: list[Proposal],
                  to_run: list[Proposal], screened: dict, resource: float, target: float):
