@@ -19,7 +19,13 @@ from netadapt.plugins.runtimes import get_runtime
 if TYPE_CHECKING:  # a runtime is imported only when something is timed
     from netadapt.latency.runtimes.ort_timer import Timing
 
-__all__ = ["LatencyOracle"]
+__all__ = ["LatencyOracle", "PAIRED_WARMUP"]
+
+# A fresh ONNX Runtime session runs slower than it will for its first few dozen calls. With 10 warm-up calls, five
+# paired rounds put a FastDepth network at 0.95-1.01 of the reference where 300 interleaved calls put it at 0.906;
+# with 60, at 0.84-0.92 (docs/latency.md). A paired comparison's fresh candidate session would look slower than its
+# warm parent.
+PAIRED_WARMUP = 60
 
 
 @dataclass(frozen=True)
@@ -48,10 +54,10 @@ class LatencyOracle:
                                                        self.warmup, self.repeats, self.rounds)
 
     def block_timer(self, model: nn.Module) -> Callable[[int], float]:
-        """`block(calls)`: the median ms of `calls` calls of `model`, warmed up once; what a paired comparison
-        (netadapt.latency.paired) times round by round."""
+        """`block(calls)`: the median ms of `calls` calls of `model`, warmed up once with at least
+        PAIRED_WARMUP calls; what a paired comparison (netadapt.latency.paired) times round by round."""
         return get_runtime(self.backend).block_timer(model, self.input_size, self.threads, self.device,
-                                                     self.warmup)
+                                                     max(self.warmup, PAIRED_WARMUP))
 
     def measure(self, model: nn.Module) -> Timing:
         return self.measure_many([model])[0]

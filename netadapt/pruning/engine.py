@@ -9,6 +9,7 @@ nothing of FastDepth: it sees a model, a Task, an Oracle, channel groups and an 
 from __future__ import annotations
 
 import copy
+import dataclasses
 import hashlib
 import inspect
 import math
@@ -297,11 +298,11 @@ class NetAdapt:
         if mac_saving > 0 and saving > 0:
             self._latency_per_mac[group.name] = saving / mac_saving
 
-    def _sampler(self, parent: nn.Module) -> PairedSampler:
+    def _sampler(self, parent: nn.Module, rule: PairedRule | None = None) -> PairedSampler:
         """Paired comparisons against `parent`, timed in this sitting."""
         cpu = copy.deepcopy(parent).cpu().eval()
         return PairedSampler(self.oracle.block_timer(cpu), lambda m: self.oracle.block_timer(m.cpu().eval()),
-                             self._paired)
+                             rule or self._paired)
 
     def _remeasure(self, sampler: PairedSampler, current: nn.Module, initial: float, budget: float):
         """The current network's latency re-measured now, paired with the reference, and whether it is within the
@@ -369,7 +370,10 @@ class NetAdapt:
         bar = tqdm(total=self.na.max_iterations, initial=len(history), desc="netadapt", disable=not self.progress,
                    dynamic_ncols=True)
         stop = f"netadapt.max_iterations ({self.na.max_iterations}) reached"
-        checker = self._sampler(reference) if self._paired is not None else None
+        # The current network's latency is an estimate the step is computed from, not only a yes/no on the
+        # budget, so it always gets max_rounds: five rounds resolve "not yet" long before they pin the value.
+        checker = (self._sampler(reference, dataclasses.replace(self._paired, min_rounds=self._paired.max_rounds))
+                   if self._paired is not None else None)
         resource = initial
         try:
             for iteration in range(len(history), self.na.max_iterations + 1):
@@ -494,8 +498,10 @@ class NetAdapt:
         if self._confirmer is not None and to_run:
             spare = [p for p in proposals if p not in to_run and (p.group, p.width) not in done]
             if lazy:
+                measuring = time.perf_counter()
                 to_run, measured, target = self._measure_screened(current, groups, spare, to_run, screened,
                                                                   resource, target, sampler)
+                search += time.perf_counter() - measuring  # the paired searches and confirmations
                 if not measured:
                     return None  # no group can make the step, even halved
                 replaced = {p.group for p in measured}
