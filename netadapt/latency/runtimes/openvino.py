@@ -12,6 +12,7 @@ Needs the optional extra: `pip install 'netadapt[openvino]'`.
 
 from __future__ import annotations
 
+import functools
 import os
 import tempfile
 import time
@@ -54,19 +55,25 @@ def _device(device: str) -> str:
     return "CPU"
 
 
+@functools.lru_cache(maxsize=1)
+def _core():
+    """One OpenVINO Core per process, as OpenVINO intends: every compiled model and request made here is owned
+    by it, and it outlives them."""
+    return _ov().Core()
+
+
 def openvino_version() -> str:
     """OpenVINO's version and the inference precision its CPU plugin picks here, e.g. "2026.5.0 (bf16)" on a CPU
     with bfloat16 support: latencies measured under it are that precision's."""
     ov = _ov()
-    precision = ov.Core().get_property("CPU", "INFERENCE_PRECISION_HINT")
+    precision = _core().get_property("CPU", "INFERENCE_PRECISION_HINT")
     name = precision.get_type_name() if hasattr(precision, "get_type_name") else str(precision)
     return f"{ov.__version__.split('-')[0]} ({name})"
 
 
 def compile_onnx(model: bytes, threads: int, device: str = "cpu", profile: bool = False) -> Any:
     """ONNX bytes compiled for the CPU with the latency hint and `threads` inference threads."""
-    ov = _ov()
-    core = ov.Core()
+    core = _core()
     handle, path = tempfile.mkstemp(suffix=".onnx", prefix="netadapt-ov-")
     try:
         with os.fdopen(handle, "wb") as fh:
