@@ -127,10 +127,12 @@ def _shape_space(cfg):
 
 def _cmd_build_lut(args: argparse.Namespace) -> int:
     from netadapt.latency.build_lut import BuildOptions, build_table, import_measurements, write_bundle
+    from netadapt.plugins.runtimes import get_runtime
     from netadapt.runs.config import load_config
 
     cfg = load_config(args.config, args.overrides)
     opts = BuildOptions.from_config(cfg, backend=args.backend, device=args.device, threads=args.threads)
+    get_runtime(opts.backend)  # an unknown or uninstalled runtime is refused before anything is timed
     log = (lambda msg: None) if args.json else (lambda msg: print(msg, file=sys.stderr, flush=True))
     space = _shape_space(cfg)
     if args.bundle:
@@ -276,8 +278,9 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("build-lut", help="measure a latency lookup table for the configured model and runtime")
     p.add_argument("config", help="experiment YAML file")
     _add_set(p)
-    p.add_argument("--backend", choices=["onnxruntime", "openvino", "torch"], default=None,
-                   help="runtime to time under (default: resource.backend)")
+    p.add_argument("--backend", default=None, metavar="RUNTIME",
+                   help="runtime to time under: onnxruntime, openvino, torch or a plugin's (default: "
+                        "resource.backend)")
     p.add_argument("--device", choices=["cpu", "cuda"], default=None, help="default: resource.device")
     p.add_argument("--threads", type=int, default=None, help="intra-op threads (default: resource.threads)")
     p.add_argument("--out", default=None, help="table path latency_tables/NAME.csv (NAME.json is written beside)")

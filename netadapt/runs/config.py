@@ -68,6 +68,16 @@ class DataConfig:
             raise ConfigError("data.root: required with data.name=nyu (the folder holding train/ and val/)")
 
 
+def _check_backend(name: str) -> None:
+    """Refuse a `resource.backend` no runtime is registered under, naming those that are; whether it can run
+    here (openvino installed) is checked when something is timed."""
+    from netadapt.plugins.runtimes import RUNTIMES
+
+    if not isinstance(name, str):
+        raise ConfigError(f"resource.backend: expected a runtime's name, got {name!r}")
+    RUNTIMES.get(name)
+
+
 @dataclass(frozen=True)
 class TargetConfig:
     """One entry of `resource.targets`: a named oracle with its own budget. `table`, `backend`, `device` and
@@ -77,13 +87,15 @@ class TargetConfig:
     oracle: str
     budget: float | str
     table: str | None = None
-    backend: Literal["onnxruntime", "openvino", "torch"] | None = None
+    backend: str | None = None
     device: Literal["cpu", "cuda"] | None = None
     threads: int | None = field(default=None, metadata={"min": 1})
 
     def __post_init__(self):
         from netadapt.runs.budget import parse_budget
 
+        if self.backend is not None:
+            _check_backend(self.backend)
         try:
             parse_budget(self.budget)
         except ConfigError as err:
@@ -96,7 +108,7 @@ class ResourceConfig:
 
     oracle: str = "macs"
     table: str | None = None
-    backend: Literal["onnxruntime", "openvino", "torch"] = "onnxruntime"
+    backend: str = "onnxruntime"  # a registered runtime (netadapt.plugins.runtimes)
     device: Literal["cpu", "cuda"] = "cpu"
     threads: int = field(default=2, metadata={"min": 1})
     budget: float | str = 0.5
@@ -114,6 +126,7 @@ class ResourceConfig:
         from netadapt.runs.budget import parse_budget
 
         parse_budget(self.budget)  # raises ConfigError naming resource.budget
+        _check_backend(self.backend)
         if self.confidence not in CONFIDENCES:
             raise ConfigError(f"resource.confidence: {self.confidence} is not one of "
                               f"{', '.join(str(c) for c in CONFIDENCES)} (the paired latency test's one-sided "
