@@ -43,18 +43,17 @@ def _networks(run_dirs: list[Path]):
     return out
 
 
-def _tables(run_dirs: list[Path]) -> dict[str, str]:
-    """{target words: table path} over every run's lut table(s), first seen first."""
+def _tables(run_dirs: list[Path]) -> list[str]:
+    """Every run's lut table(s), each once, first seen first."""
     from netadapt.runs.config import load_config
 
-    found: dict[str, str] = {}
+    found: list[str] = []
     for run in run_dirs:
         cfg = load_config(run / "config.yaml")
         targets = getattr(cfg.resource, "targets", ()) or ()
         paths = [t.table for t in targets if getattr(t, "table", None)] or (
             [cfg.resource.table] if cfg.resource.oracle == "lut" else [])
-        for path in paths:
-            found.setdefault(path, path)
+        found += [path for path in paths if path not in found]
     return found
 
 
@@ -71,28 +70,25 @@ def _measure(runtime: str, run_dirs: list[Path], rounds: int, repeats: int, out:
                             for (label, _, _), t in zip(nets, timings)})
 
 
-def _price(tables: dict[str, str], run_dirs: list[Path]) -> dict[str, dict[str, float]]:
+def _price(tables: list[str], nets) -> dict[str, dict[str, float]]:
     """{table: {network: predicted ms}}."""
     from netadapt.latency.table import LatencyTable
     from netadapt.oracles.lut import LutOracle
 
-    nets = _networks(run_dirs)
     out = {}
     for path in tables:
-        table = LatencyTable.read(path)
-        oracle = LutOracle(table, tuple(nets[0][2].input_size))
+        oracle = LutOracle(LatencyTable.read(path), tuple(nets[0][2].input_size))
         out[path] = {label: oracle.resource(m) for label, m, _ in nets}
     return out
 
 
-def _reference_widths(run: Path) -> dict[str, int]:
-    """{channel group: width} of the run's reference network."""
+def _reference_widths(nets) -> dict[str, int]:
+    """{channel group: width} of the common reference network (the first of `nets`)."""
     import torch
 
-    from netadapt.app.plots import load_run_models
     from netadapt.pruning.groups import channel_groups
 
-    cfg, _, reference, _ = load_run_models(run)
+    _, reference, cfg = nets[0]
     return {g.name: g.width for g in channel_groups(reference, torch.zeros(1, 3, *cfg.input_size))}
 
 
@@ -170,7 +166,8 @@ def main() -> int:
             subprocess.run(command, check=True)
             measured[runtime] = json.loads(to.read_text())
             busy[runtime] = round(busy_fraction(1.0), 3)
-    tables = _price(_tables(args.runs), args.runs)
+    nets = _networks(args.runs)
+    tables = _price(_tables(args.runs), nets)
     labels = list(next(iter(measured.values())))
     result = {"runs": [str(r) for r in args.runs], "networks": labels, "runtimes": args.runtimes,
               "rounds": args.rounds, "repeats": args.repeats, "measured": measured, "tables": tables,
@@ -179,7 +176,7 @@ def main() -> int:
     write_json_atomic(args.out.with_suffix(".json"), result)
     text = _markdown(result)
     write_text_atomic(args.out.with_suffix(".md"), text)
-    _plot(result["profiles"], _reference_widths(args.runs[0]), args.out.with_suffix(".png"))
+    _plot(result["profiles"], _reference_widths(nets), args.out.with_suffix(".png"))
     print(text)
     return 0
 

@@ -298,11 +298,17 @@ class NetAdapt:
         if mac_saving > 0 and saving > 0:
             self._latency_per_mac[group.name] = saving / mac_saving
 
-    def _sampler(self, parent: nn.Module, rule: PairedRule | None = None) -> PairedSampler:
-        """Paired comparisons against `parent`, timed in this sitting."""
+    def _sampler(self, parent: nn.Module, rule: PairedRule | None = None, timer: Any = None) -> PairedSampler:
+        """Paired comparisons against `parent`, timed in this sitting by `timer` (default the oracle)."""
+        timer = timer if timer is not None else self.oracle
         cpu = copy.deepcopy(parent).cpu().eval()
-        return PairedSampler(self.oracle.block_timer(cpu), lambda m: self.oracle.block_timer(m.cpu().eval()),
+        return PairedSampler(timer.block_timer(cpu), lambda m: timer.block_timer(m.cpu().eval()),
                              rule or self._paired)
+
+    @staticmethod
+    def _screen_order(to_run: list[Proposal], spare: list[Proposal], screened: dict) -> list[Proposal]:
+        """The proposals to fine-tune, then the spare ones by screening score: who takes an unconfirmed place."""
+        return list(to_run) + sorted(spare, key=lambda p: screened.get(p, (-math.inf,))[0], reverse=True)
 
     def _remeasure(self, sampler: PairedSampler, current: nn.Module, initial: float, budget: float):
         """The current network's latency re-measured now, paired with the reference, and whether it is within the
@@ -635,9 +641,8 @@ class NetAdapt:
         measured widths), {proposal: (fresh saving, confirmed)} for every one measured, and the target; where no
         group can make the step the step is halved, as for the whole iteration. If none confirms, the searched
         ones stand, recorded as unconfirmed."""
-        confirm = PairedSampler(self.oracle.block_timer(copy.deepcopy(current).cpu().eval()),
-                                lambda m: self.oracle.block_timer(m.cpu().eval()), self._confirm_rule)
-        order = list(to_run) + sorted(spare, key=lambda p: screened.get(p, (-math.inf,))[0], reverse=True)
+        confirm = self._sampler(current, self._confirm_rule)
+        order = self._screen_order(to_run, spare, screened)
         macs = self._macs.resource(current)
         step = resource - target
         for halving in range(MAX_HALVINGS + 1):
@@ -661,8 +666,9 @@ class NetAdapt:
                     keep.append(q)
             if measured:
                 break
-            self._log(f"iteration {p.iteration}: no screened group can save {step / 2 ** halving:.4g} "
-                      f"{self.oracle.unit} by measurement; step halved")
+            if halving < MAX_HALVINGS:
+                self._log(f"iteration {p.iteration}: no screened group can save {step / 2 ** halving:.4g} "
+                          f"{self.oracle.unit} by measurement; step halved")
         if not keep:
             keep = list(measured)[: len(to_run)]
             if keep:
@@ -674,14 +680,12 @@ class NetAdapt:
                  to_run: list[Proposal], screened: dict, resource: float, target: float):
         """resource.confirm: measure, paired with the current network, whether each proposal about to be
         fine-tuned saves what the oracle says the step needs; one that does not gives its place to the next
-        best-screened of the `spare` proposals (screened out) that does. Returns the proposals to fine-tune and {proposal: (measured saving as a
-        fraction of the current network, confirmed)}. If none confirms, the oracle's choice stands, recorded
-        as unconfirmed."""
-        timer = self._confirmer
-        sampler = PairedSampler(timer.block_timer(copy.deepcopy(current).cpu().eval()),
-                                lambda m: timer.block_timer(m.cpu().eval()), self._confirm_rule)
+        best-screened of the `spare` proposals (screened out) that does. Returns the proposals to fine-tune and
+        {proposal: (measured saving as a fraction of the current network, confirmed)}. If none confirms, the
+        oracle's choice stands, recorded as unconfirmed."""
+        sampler = self._sampler(current, self._confirm_rule, self._confirmer)
         required = (resource - target) / resource
-        order = list(to_run) + sorted(spare, key=lambda p: screened.get(p, (-math.inf,))[0], reverse=True)
+        order = self._screen_order(to_run, spare, screened)
         measured, keep = {}, []
         for p in order:
             if len(keep) == len(to_run):
