@@ -27,7 +27,7 @@ sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 from quiet import wait_until_quiet  # noqa: E402
 
 from netadapt.io import write_json_atomic  # noqa: E402
-from netadapt.latency.build_lut import BuildOptions  # noqa: E402
+from netadapt.latency.build_lut import NETWORK_CALLS_PER_ROUND, BuildOptions  # noqa: E402
 from netadapt.latency.fidelity import (  # noqa: E402
     format_fidelity,
     plot_fidelity,
@@ -50,8 +50,9 @@ def main() -> int:
     parser.add_argument("--n", type=int, default=40)
     parser.add_argument("--plot", default="docs/img/lut-fidelity.png")
     parser.add_argument("--out", default=os.path.join(RESULTS, "lut_fidelity.json"))
-    parser.add_argument("--rounds", type=int, default=12, help="round-robin rounds over all networks")
-    parser.add_argument("--calls", type=int, default=10, help="timed calls per network per round")
+    parser.add_argument("--rounds", type=int, default=6, help="round-robin rounds over all networks")
+    parser.add_argument("--calls", type=int, default=NETWORK_CALLS_PER_ROUND,
+                        help="timed calls per network per round (after the block's untimed warm-up calls)")
     parser.add_argument("--rescore", help="a fidelity JSON to predict with --table instead of measuring")
     args = parser.parse_args()
     cfg = load_config(args.config)

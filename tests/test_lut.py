@@ -402,3 +402,62 @@ def test_fit_calibration_keeps_the_form_with_the_lower_leave_one_out_error():
         kept_per_kind = per_kind <= single and min(coef[:3]) > 0
         assert calibration.scale["conv"] == pytest.approx(coef[0] if kept_per_kind else calibration.scale["dwconv"])
         assert (calibration.scale["conv"] != calibration.scale["dwconv"]) == kept_per_kind
+
+
+def test_reorder_load_counts_the_padded_input_of_convs_narrower_than_a_block():
+    from netadapt.latency.table import reorder_load
+
+    narrow = pw(8, 16)  # 8 input channels: read through a reorder, padded to one block of 16
+    assert reorder_load([narrow], 16) == pytest.approx(16 * 14 * 14 / 1e6)
+    assert reorder_load([pw(16, 16), pw(24, 16), dw(8)], 16) == 0.0  # a full block, more than one, depthwise
+    assert reorder_load([narrow, narrow], 8) == 0.0  # with 8-channel blocks nothing is narrower
+
+
+def test_fit_calibration_recovers_the_reorder_term_and_the_table_applies_it():
+    import numpy as np
+
+    narrow = pw(8, 16)
+    table = LatencyTable(meta(), [entry(pw(16, 16), 1.0), entry(dw(16), 1.0), entry(narrow, 1.0)])
+    load = 16 * 14 * 14 / 1e6
+    rng = np.random.default_rng(0)
+    networks = []
+    for _ in range(12):
+        a, b, c = rng.integers(0, 5, size=3)
+        sigs = [pw(16, 16)] * a + [dw(16)] * b + [narrow] * c
+        networks.append((sigs, 0.3 + 0.6 * (a + c) + 1.5 * b + 50.0 * load * c))
+    calibration = fit_calibration(table, networks)
+    assert calibration.reorder_ms == pytest.approx(50.0)
+    assert calibration.scale["conv"] == pytest.approx(0.6) and calibration.scale["dwconv"] == pytest.approx(1.5)
+    calibrated = table.with_calibration(calibration)
+    assert calibrated.predict([narrow, narrow, dw(16)]) == pytest.approx(0.3 + 1.2 + 1.5 + 100.0 * load)
+    # without narrow convs the term is absent from the fit: it cannot be told from the intercept
+    plain = [(s, ms) for s, ms in networks if narrow not in s]
+    assert fit_calibration(table, [(s, 0.3 + 0.6 * len(s)) for s, _ in plain]).reorder_ms == 0.0
+
+
+def test_a_non_numeric_reorder_term_is_refused_naming_the_key(tmp_path):
+    csv_path, json_path = LatencyTable(meta(), [entry(dw(16), 1.0)]).write(tmp_path / "t.csv")
+    raw = json.loads(json_path.read_text())
+    raw["calibration"]["reorder_ms"] = "fast"
+    json_path.write_text(json.dumps(raw))
+    with pytest.raises(ConfigError, match=r"calibration\.reorder_ms: expected a number, found 'fast'"):
+        LatencyTable.read(csv_path)
+
+
+def test_whole_networks_are_timed_in_steady_blocks(monkeypatch):
+    from netadapt.latency import build_lut
+    from netadapt.latency.build_lut import NETWORK_BLOCK_WARMUP, BuildOptions, network_samples
+
+    asked = {}
+
+    class Runtime:
+        def network_samples(self, models, input_size, threads, device, warmup, repeats, rounds):
+            asked.update(models=len(models), repeats=repeats, rounds=rounds)
+            per = repeats // rounds  # call k of a block took k ms: the first calls are the slow ones
+            return [[[float(k) for k in range(per)] for _ in range(rounds)] for _ in models]
+
+    monkeypatch.setattr(build_lut, "get_runtime", lambda name: Runtime())
+    cfg = tiny_config()
+    samples = network_samples(cfg, [tuple(TINY_WIDTHS)] * 2, BuildOptions(), rounds=3, calls_per_round=5)
+    assert asked == {"models": 2, "repeats": 3 * (5 + NETWORK_BLOCK_WARMUP), "rounds": 3}
+    assert samples[0] == [[float(k) for k in range(NETWORK_BLOCK_WARMUP, NETWORK_BLOCK_WARMUP + 5)]] * 3

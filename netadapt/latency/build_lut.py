@@ -35,6 +35,7 @@ from netadapt.latency.table import (
     TableEntry,
     TableMeta,
     kind_sums,
+    reorder_load,
     signature_kind,
     table_paths,
 )
@@ -60,7 +61,7 @@ class BuildOptions:
     repeats: int = 60
     rounds: int = 3
     calibration_networks: int = 24
-    calibration_rounds: int = 12
+    calibration_rounds: int = 6
     seed: int = 1234
     signature_clock: str = "kernel"  # ONNX Runtime: profiler kernel time; torch always times wall clock
 
@@ -222,14 +223,25 @@ def measure_networks(cfg: Any, widths_list: list[tuple[int, ...]], opts: BuildOp
     return out
 
 
-def network_samples(cfg: Any, widths_list: list[tuple[int, ...]], opts: BuildOptions, repeats: int, rounds: int,
-                    space: ShapeSpace | None = None) -> list[list[list[float]]]:
+# Whole networks are timed in steady state, as a deployment runs them and as the end-of-run and head-to-head
+# timings do: a session switched to can run slow for its first calls (caches, idle worker threads), so each
+# round runs each network for NETWORK_BLOCK_WARMUP untimed calls before its timed ones.
+NETWORK_CALLS_PER_ROUND = 60
+NETWORK_BLOCK_WARMUP = 20
+
+
+def network_samples(cfg: Any, widths_list: list[tuple[int, ...]], opts: BuildOptions, rounds: int,
+                    calls_per_round: int = NETWORK_CALLS_PER_ROUND, space: ShapeSpace | None = None,
+                    block_warmup: int = NETWORK_BLOCK_WARMUP) -> list[list[list[float]]]:
     """Wall-time samples [network][round][call] (ms) of the configured model at each widths, all timed round-robin
-    in one set, so a drift of the shared machine touches every network alike."""
+    in one set, so a drift of the shared machine touches every network alike. Each round runs each network for
+    `block_warmup` untimed calls, then `calls_per_round` timed ones."""
     build = _builder(cfg, space)
     models = [build(w) for w in widths_list]
-    return get_runtime(opts.backend).network_samples(models, tuple(cfg.input_size), opts.threads, opts.device,
-                                                     opts.warmup, repeats, rounds)
+    per_block = calls_per_round + block_warmup
+    samples = get_runtime(opts.backend).network_samples(models, tuple(cfg.input_size), opts.threads, opts.device,
+                                                        opts.warmup, rounds * per_block, rounds)
+    return [[block[block_warmup:] for block in net] for net in samples]
 
 
 def calibration_widths(cfg: Any, count: int, seed: int, granularity: int, space: ShapeSpace | None = None
@@ -252,30 +264,38 @@ def _loo_mape(x: np.ndarray, y: np.ndarray) -> float:
 
 def fit_calibration(table: LatencyTable, networks: list[tuple[list[LayerSignature], float]]) -> Calibration:
     """Least-squares fit of whole-network latency on per-kind sums of table times (dense and transposed convs
-    share a scale, and so do the memory-bound kinds: resize, add, mul, concat, act, maxpool).
+    share a scale, and so do the memory-bound kinds: resize, add, mul, concat, act, maxpool), plus the reorder
+    load (`reorder_load`: inputs of convs narrower than a channel block) where it varies between the networks.
 
-    Two forms: a scale per kind plus an intercept, or one scale plus an intercept. With at least 8 networks the
-    per-kind form is kept when its scales are positive and its leave-one-out error is no worse than the single
-    scale's (on noisy measurements the extra scales fit the noise); otherwise the single scale is used.
+    Forms: one scale or a scale per kind, each with an intercept, each with and without the reorder term. With
+    at least 8 networks the form with the lowest leave-one-out error among those with positive coefficients is
+    kept (on noisy measurements extra terms fit the noise, and leave-one-out says so); with fewer, one scale.
     """
     sums = [kind_sums((s, table.layer_ms(s)) for s in sigs) for sigs, _ in networks]
+    reorder = np.array([reorder_load(sigs, table.meta.align) for sigs, _ in networks])
     y = np.array([ms for _, ms in networks])
-    columns = [[s["conv"] + s["deconv"] for s in sums], [s["dwconv"] for s in sums],
-               [sum(s[k] for k in MEMORY_KINDS) for s in sums]]
+    per_kind = [np.array([s["conv"] + s["deconv"] for s in sums]), np.array([s["dwconv"] for s in sums]),
+                np.array([sum(s[k] for k in MEMORY_KINDS) for s in sums])]
     ones = np.ones(len(y))
-    single = np.column_stack([np.sum(columns, axis=0), ones])
-    scale = None
-    if len(networks) >= 8:
-        x = np.column_stack(columns + [ones])
-        coef, *_ = np.linalg.lstsq(x, y, rcond=None)
-        if np.all(coef[:3] > 0) and _loo_mape(x, y) <= _loo_mape(single, y) + 1e-12:
-            scale = {"conv": coef[0], "deconv": coef[0], "dwconv": coef[1], **{k: coef[2] for k in MEMORY_KINDS}}
-            intercept = coef[3]
-    if scale is None:
-        (k, intercept), *_ = np.linalg.lstsq(single, y, rcond=None)
-        scale = {kind: k for kind in KINDS}
-    calibration = Calibration(float(intercept), {k: float(v) for k, v in scale.items()}, len(networks))
-    predicted = np.array([calibration.apply(s) for s in sums])
+    forms = {"single": [np.sum(per_kind, axis=0)], "per_kind": per_kind}
+    candidates = []
+    for name, columns in forms.items():
+        for with_reorder in (False, True):
+            if (name == "per_kind" or with_reorder) and len(networks) < 8:
+                continue
+            if with_reorder and np.ptp(reorder) == 0:
+                continue
+            x = np.column_stack(columns + ([reorder] if with_reorder else []) + [ones])
+            coef, *_ = np.linalg.lstsq(x, y, rcond=None)
+            if name == "single" and not with_reorder or np.all(coef[:-1] > 0):
+                error = _loo_mape(x, y) if len(networks) >= 8 else 0.0
+                candidates.append((error, name, with_reorder, coef))
+    _, name, with_reorder, coef = min(candidates, key=lambda c: c[0])
+    k = coef[:3] if name == "per_kind" else [coef[0]] * 3
+    scale = {"conv": k[0], "deconv": k[0], "dwconv": k[1], **{m: k[2] for m in MEMORY_KINDS}}
+    calibration = Calibration(float(coef[-1]), {kind: float(scale[kind]) for kind in KINDS}, len(networks),
+                              reorder_ms=float(coef[-2]) if with_reorder else 0.0)
+    predicted = np.array([calibration.apply(s, r) for s, r in zip(sums, reorder)])
     return dataclasses.replace(calibration, fit_mape=float(np.mean(np.abs(predicted - y) / y)))
 
 
@@ -322,7 +342,9 @@ def _meta(cfg: Any, opts: BuildOptions, method: str, how: str, space: ShapeSpace
 
 _HOW_MEASURED = ("each signature timed alone as a one-kernel model (batch 1, interleaved rounds, median of "
                  "{repeats} calls after {warmup} warm-up calls; {clock}); whole-network latency = calibration "
-                 "applied to the per-kind sums, fitted on {networks} whole networks measured end to end")
+                 "applied to the per-kind sums and the reorder load, fitted on {networks} whole networks measured "
+                 "end to end ({protocol})")
+_BUILD_PROTOCOL = "round-robin, {rounds} rounds of {block_warmup} untimed and {calls} timed calls each"
 _SESSIONS = {"kernel": "one at a time", "wall": "interleaved"}
 _CLOCK_WORDS = {"kernel": "the runtime's per-node kernel time, layout reorders excluded, one session at a time",
                 "wall": "wall time of the run call"}
@@ -362,11 +384,13 @@ def build_table(cfg: Any, opts: BuildOptions, out: str | Path | None = None,
     if progress is not None:
         progress(f"whole networks for calibration: {len(networks)}")
     # round-robin over all of them: a load drift touches every network alike
-    samples = network_samples(cfg, networks, opts, repeats=opts.calibration_rounds * 10,
-                              rounds=opts.calibration_rounds, space=space)
+    samples = network_samples(cfg, networks, opts, opts.calibration_rounds, space=space)
     measured = [float(np.median([v for block in s for v in block])) for s in samples]
     how = _HOW_MEASURED.format(repeats=opts.repeats, warmup=opts.warmup, networks=len(networks),
-                               clock=_CLOCK_WORDS[signature_clock(opts)])
+                               clock=_CLOCK_WORDS[signature_clock(opts)],
+                               protocol=_BUILD_PROTOCOL.format(rounds=opts.calibration_rounds,
+                                                               block_warmup=NETWORK_BLOCK_WARMUP,
+                                                               calls=NETWORK_CALLS_PER_ROUND))
     table = LatencyTable(_meta(cfg, opts, "measured", how, space), entries)
     calibration = fit_calibration(table, [(template.signatures_for(w), ms) for w, ms in zip(networks, measured)])
     seconds = time.perf_counter() - started
@@ -495,7 +519,7 @@ def import_measurements(cfg: Any, csv_path: str | Path, out: str | Path | None =
     clock = header.get("signature_clock", "wall")  # bundles measured before the kernel clock timed wall time
     how = ("imported from a measuring bundle run on the device: " + _HOW_MEASURED.format(
         repeats=header.get("repeats", "?"), warmup=header.get("warmup", "?"), networks=len(networks),
-        clock=_CLOCK_WORDS.get(clock, clock)))
+        clock=_CLOCK_WORDS.get(clock, clock), protocol="as the bundle's measure.py times them"))
     meta = _meta(cfg, opts, "measured", how, space, backend_version=header["backend_version"],
                  machine=header.get("machine", ""), date=header.get("date", ""), signature_clock=clock)
     table = LatencyTable(meta, entries)

@@ -24,6 +24,7 @@ import numpy as np
 
 from netadapt.io import atomic_path
 from netadapt.latency.build_lut import (
+    NETWORK_CALLS_PER_ROUND,
     BuildOptions,
     couple_widths,
     model_template,
@@ -36,7 +37,7 @@ from netadapt.latency.table import LatencyTable
 
 __all__ = ["FidelityResult", "PREDICTORS", "validate_table", "fidelity_metrics", "one_group_neighbours",
            "format_fidelity", "plot_fidelity", "spearman", "paired_reduction", "reduction_noise_floor",
-           "validation_shapes", "predict_shapes", "rescore", "result_from_json", "result_to_json"]
+           "validation_shapes", "predict_shapes", "prediction_parts", "rescore", "result_from_json", "result_to_json"]
 
 PREDICTORS = ("lut", "naive_sum", "conv_only")
 VALIDATION_SEED = 20240  # apart from the calibration draw (BuildOptions.seed)
@@ -59,6 +60,8 @@ class FidelityResult:
     # Paired "reductions" between reference copies, relative to the reference (true value 0): measurement noise.
     reference_null_reductions: list[float] = field(default_factory=list)
     neighbour_widths: list[tuple[int, ...]] = field(default_factory=list)
+    # The calibrated table's prediction of each network split by part (LatencyTable.parts), for the residual plot.
+    parts: dict[str, list[float]] = field(default_factory=dict)
 
     def metrics(self, predictor: str = "lut") -> dict[str, float]:
         return fidelity_metrics(self, predictor)
@@ -180,11 +183,20 @@ def predict_shapes(cfg: Any, table: LatencyTable, widths: list[tuple[int, ...]],
             "conv_only": [table.raw_sum(s, kinds=("conv", "dwconv")) for s in sigs]}
 
 
+def prediction_parts(cfg: Any, table: LatencyTable, widths: list[tuple[int, ...]],
+                     space: ShapeSpace | None = None) -> dict[str, list[float]]:
+    """Each shape's calibrated prediction split by part (ms): conv, dwconv, memory, reorder, intercept."""
+    template = model_template(cfg, space)
+    parts = [table.parts(template.signatures_for(w)) for w in widths]
+    return {k: [p[k] for p in parts] for k in (parts[0] if parts else {})}
+
+
 def rescore(result: FidelityResult, cfg: Any, table: LatencyTable, space: ShapeSpace | None = None
             ) -> FidelityResult:
     """The same measurements predicted by another table (compare tables without measuring again)."""
     return dataclasses.replace(result, predicted=predict_shapes(cfg, table, result.widths, space),
-                               neighbour_predicted=predict_shapes(cfg, table, result.neighbour_widths, space))
+                               neighbour_predicted=predict_shapes(cfg, table, result.neighbour_widths, space),
+                               parts=prediction_parts(cfg, table, result.widths, space))
 
 
 def result_from_json(raw: dict) -> FidelityResult:
@@ -197,7 +209,7 @@ def result_from_json(raw: dict) -> FidelityResult:
 
 
 def validate_table(cfg: Any, table: LatencyTable, n: int, opts: BuildOptions, neighbours: int = 2,
-                   seed: int = VALIDATION_SEED, rounds: int = 12, calls_per_round: int = 10,
+                   seed: int = VALIDATION_SEED, rounds: int = 6, calls_per_round: int = NETWORK_CALLS_PER_ROUND,
                    reference_copies: int = 6, progress: Callable[[str], None] | None = None,
                    space: ShapeSpace | None = None) -> FidelityResult:
     """Draw n random pruned shapes and their neighbours, measure all round-robin end to end, predict each."""
@@ -219,7 +231,7 @@ def validate_table(cfg: Any, table: LatencyTable, n: int, opts: BuildOptions, ne
             roles.append(("kid", i))
     if progress is not None:
         progress(f"validation: {len(shapes)} networks round-robin, {rounds} rounds x {calls_per_round} calls")
-    samples = network_samples(cfg, shapes, opts, repeats=rounds * calls_per_round, rounds=rounds, space=space)
+    samples = network_samples(cfg, shapes, opts, rounds, calls_per_round, space=space)
     medians = [float(np.median([v for block in s for v in block])) for s in samples]
     parent_at = {i: j for j, (r, i) in enumerate(roles) if r == "parent"}
     refs = [j for j, (r, _) in enumerate(roles) if r == "ref"]
@@ -235,7 +247,7 @@ def validate_table(cfg: Any, table: LatencyTable, n: int, opts: BuildOptions, ne
     kid_widths = [w for ks in kids for w in ks]
     return FidelityResult(parents, measured, predict_shapes(cfg, table, parents, space), kid_parent, kid_measured,
                           predict_shapes(cfg, table, kid_widths, space), [medians[j] for j in refs], kid_reduction,
-                          null, kid_widths)
+                          null, kid_widths, prediction_parts(cfg, table, parents, space))
 
 
 def format_fidelity(result: FidelityResult) -> str:
@@ -262,14 +274,22 @@ def format_fidelity(result: FidelityResult) -> str:
     return "\n".join(lines)
 
 
+PART_LABELS = {"conv": "dense conv", "dwconv": "depthwise conv", "memory": "resize, add, ...",
+               "reorder": "layout reorders"}
+
+
 def plot_fidelity(result: FidelityResult, path: str | Path, title: str = "") -> Path:
-    """Predicted against measured latency for each predictor, with the +-10% band."""
+    """Left: predicted against measured latency for each predictor, with the +-10% band. Right (where the
+    report has the prediction's parts): the calibrated table's residual of each network against each part's
+    share of its prediction; a part whose scale were off would show as a slope."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, ax = plt.subplots(figsize=(5.5, 5))
+    with_parts = bool(result.parts)
+    fig, axes = plt.subplots(1, 2 if with_parts else 1, figsize=(11 if with_parts else 5.5, 5))
+    ax = axes[0] if with_parts else axes
     measured = np.asarray(result.measured)
     top = max(measured.max(), *(max(v) for v in result.predicted.values())) * 1.05
     line = np.array([0, top])
@@ -285,12 +305,33 @@ def plot_fidelity(result: FidelityResult, path: str | Path, title: str = "") -> 
     ax.set_ylabel("predicted latency [ms]")
     ax.set_title(title or "latency table fidelity")
     ax.legend(fontsize=8, loc="upper left")
+    if with_parts:
+        _plot_part_residuals(axes[1], result)
     fig.tight_layout()
     path = Path(path)
     with atomic_path(path) as tmp:
         fig.savefig(tmp, format="png", dpi=110)
     plt.close(fig)
     return path
+
+
+def _plot_part_residuals(ax: Any, result: FidelityResult) -> None:
+    predicted = np.asarray(result.predicted["lut"])
+    residual = 100 * (predicted / np.asarray(result.measured) - 1)
+    ax.axhline(0, color="black", lw=1)
+    ax.axhspan(-10, 10, color="grey", alpha=0.15)
+    for part, label in PART_LABELS.items():
+        share = 100 * np.asarray(result.parts.get(part, [0.0] * len(predicted))) / predicted
+        if np.ptp(share) == 0:
+            continue
+        points = ax.scatter(share, residual, s=14, label=label)
+        slope, offset = np.polyfit(share, residual, 1)
+        xs = np.array([share.min(), share.max()])
+        ax.plot(xs, offset + slope * xs, color=points.get_facecolor()[0], lw=1)
+    ax.set_xlabel("part's share of the calibrated prediction [%]")
+    ax.set_ylabel("residual, predicted / measured - 1 [%]")
+    ax.set_title("residuals by part (line: least-squares trend)")
+    ax.legend(fontsize=8)
 
 
 def result_to_json(result: FidelityResult) -> dict:

@@ -6,8 +6,11 @@ size, date, how it was measured or estimated, and the calibration). Signatures b
 are interpolated (linearly in channels; bilinearly in input x output channels for a dense conv); a signature
 outside the grid, or of a family the table lacks, is an error naming it and the fix, never 0 ms.
 
-Prediction is `intercept + sum over kinds of scale[kind] * sum of that kind's table times`: the calibration,
-fitted on whole-network measurements, turns isolated kernel times into what the whole network costs.
+Prediction is `intercept + sum over kinds of scale[kind] * sum of that kind's table times + reorder_ms *
+reorder load`: the calibration, fitted on whole-network measurements, turns isolated kernel times into what the
+whole network costs. The reorder load prices what no one-kernel model shows: ONNX Runtime runs convolutions in a
+blocked layout (`align` channels per block), and a dense conv with fewer input channels than a block reads its
+input through a layout reorder (measured in docs/latency.md, "What the table's error was").
 """
 
 from __future__ import annotations
@@ -27,7 +30,7 @@ from netadapt.io import write_json_atomic, write_text_atomic
 from netadapt.latency.signatures import SIGNATURE_FIELDS, LayerSignature
 
 __all__ = ["SCHEMA_VERSION", "KINDS", "MEMORY_KINDS", "TableEntry", "Calibration", "TableMeta", "LatencyTable",
-           "signature_kind", "kind_sums", "table_paths"]
+           "signature_kind", "kind_sums", "reorder_load", "table_paths"]
 
 SCHEMA_VERSION = 1
 TIMING_FIELDS = ("median_ms", "p10_ms", "p90_ms", "repeats")
@@ -53,17 +56,27 @@ class TableEntry:
     repeats: int
 
 
+def reorder_load(signatures: Iterable[LayerSignature], block: int) -> float:
+    """Million elements read through a layout reorder: for each dense conv with fewer input channels than a
+    `block`, its input padded to one block. A constant one (the stem reading the image) ends in the intercept."""
+    return sum(block * s.height * s.width for s in signatures
+               if s.op == "conv" and s.groups == 1 and s.in_channels < block) / 1e6
+
+
 @dataclass(frozen=True)
 class Calibration:
-    """Whole-network latency = intercept_ms + sum_k scale[k] * (sum of table times of kind k)."""
+    """Whole-network latency = intercept_ms + sum_k scale[k] * (sum of table times of kind k)
+    + reorder_ms * (the reorder load, million elements)."""
 
     intercept_ms: float = 0.0
     scale: dict[str, float] = field(default_factory=lambda: {k: 1.0 for k in KINDS})
     fitted_on: int = 0
     fit_mape: float | None = None
+    reorder_ms: float = 0.0
 
-    def apply(self, sums: dict[str, float]) -> float:
-        return self.intercept_ms + sum(self.scale.get(k, 1.0) * v for k, v in sums.items())
+    def apply(self, sums: dict[str, float], reorder: float = 0.0) -> float:
+        return (self.intercept_ms + sum(self.scale.get(k, 1.0) * v for k, v in sums.items())
+                + self.reorder_ms * reorder)
 
 
 @dataclass(frozen=True)
@@ -137,7 +150,7 @@ _META_TYPES = {"name": str, "backend": str, "backend_version": str, "device": st
                "granularity": int, "align": int, "method": str, "how": str, "date": str, "machine": str,
                "model": str, "build_seconds": float, "measurement": dict, "signature_clock": str}
 _POSITIVE = ("batch", "granularity", "align")  # threads may be 0: a GPU table has no thread count
-_CALIBRATION_KEYS = {"intercept_ms", "scale", "fitted_on", "fit_mape"}
+_CALIBRATION_KEYS = {"intercept_ms", "scale", "fitted_on", "fit_mape", "reorder_ms"}
 
 
 def _is_number(value: Any) -> bool:
@@ -183,8 +196,9 @@ def _check_meta(raw: dict, source: str) -> None:
         raise ConfigError(f"{source}: calibration.{unknown[0]}: unknown key (allowed: "
                           f"{', '.join(sorted(_CALIBRATION_KEYS))}); fix it or rebuild the table with netadapt "
                           f"build-lut")
-    if "intercept_ms" in calibration and not _is_number(calibration["intercept_ms"]):
-        raise bad("calibration.intercept_ms", "a number")
+    for key in ("intercept_ms", "reorder_ms"):
+        if key in calibration and not _is_number(calibration[key]):
+            raise bad(f"calibration.{key}", "a number")
     scale = calibration.get("scale", {})
     if not isinstance(scale, dict) or not all(isinstance(k, str) and _is_number(v) for k, v in scale.items()):
         raise bad("calibration.scale", "an object of kind: number")
@@ -424,8 +438,22 @@ class LatencyTable:
 
     def predict(self, signatures: Iterable[LayerSignature], calibrated: bool = True) -> float:
         """Predicted whole-network latency in ms."""
-        sums = kind_sums((s, self.layer_ms(s)) for s in signatures)
-        return self.meta.calibration.apply(sums) if calibrated else sum(sums.values())
+        sigs = list(signatures)
+        sums = kind_sums((s, self.layer_ms(s)) for s in sigs)
+        if not calibrated:
+            return sum(sums.values())
+        return self.meta.calibration.apply(sums, reorder_load(sigs, self.meta.align))
+
+    def parts(self, signatures: Iterable[LayerSignature]) -> dict[str, float]:
+        """The calibrated prediction split by what it prices (ms): dense convs (and transposed), depthwise convs,
+        the memory-bound kinds, the reorder term and the intercept; they sum to `predict`."""
+        sigs = list(signatures)
+        sums = kind_sums((s, self.layer_ms(s)) for s in sigs)
+        cal = self.meta.calibration
+        scaled = {k: cal.scale.get(k, 1.0) * v for k, v in sums.items()}
+        return {"conv": scaled["conv"] + scaled["deconv"], "dwconv": scaled["dwconv"],
+                "memory": sum(scaled[k] for k in MEMORY_KINDS),
+                "reorder": cal.reorder_ms * reorder_load(sigs, self.meta.align), "intercept": cal.intercept_ms}
 
     def breakdown(self, signatures: Iterable[LayerSignature]) -> dict[str, float]:
         """Calibrated time per signature (the intercept left out), keyed by position and label."""
