@@ -282,6 +282,23 @@ def test_fidelity_metrics_on_known_predictions(tmp_path):
     assert result.metrics("naive_sum")["reduction_mape"] == pytest.approx(1.0)
     assert set(result.summary()) >= {"mape", "within_5", "within_10", "spearman", "reduction_mape", "n"}
     assert plot_fidelity(result, tmp_path / "f.png").stat().st_size > 0
+    parts = {"conv": [6.0, 12.0, 20.0, 25.0], "dwconv": [2.0, 4.0, 8.0, 9.0], "memory": [1.0, 2.0, 4.5, 5.0],
+             "reorder": [0.4, 0.0, 0.0, 0.0], "intercept": [1.0] * 4}
+    two_panels = dataclasses.replace(result, parts=parts)
+    assert plot_fidelity(two_panels, tmp_path / "g.png").stat().st_size > 0
+
+
+def test_the_parts_of_a_prediction_sum_to_it():
+    narrow = pw(8, 16)
+    calibration = Calibration(0.5, {"conv": 0.5, "dwconv": 2.0, "add": 1.5}, reorder_ms=10.0)
+    add = LayerSignature("add", 16, 16, height=14, width=14)
+    table = LatencyTable(meta(calibration=calibration),
+                         [entry(pw(16, 16), 1.0), entry(narrow, 1.0), entry(dw(16), 1.0), entry(add, 0.2)])
+    sigs = [pw(16, 16), narrow, dw(16), add]
+    parts = table.parts(sigs)
+    assert parts == pytest.approx({"conv": 1.0, "dwconv": 2.0, "memory": 0.3, "reorder": 10.0 * 16 * 14 * 14 / 1e6,
+                                   "intercept": 0.5})
+    assert sum(parts.values()) == pytest.approx(table.predict(sigs))
 
 
 def test_table_without_signature_clock_reads_as_wall_time_and_kernel_round_trips(tmp_path):
