@@ -190,3 +190,18 @@ def test_with_screening_only_the_groups_the_screen_ranks_first_are_measured(tmp_
     assert screened.history["timed_rounds"].sum() < everything.history["timed_rounds"].sum()
     assert list(noisy.history["widths"]) == list(screened.history["widths"])
     assert screened.history["confirmed"].astype(bool).all()
+
+
+def test_a_measured_oracle_prices_the_uniform_baselines_paired_with_the_reference(tmp_path):
+    # The machine drifts by up to 30%: one absolute reading per baseline would land anywhere in that band.
+    from netadapt.pruning.uniform import uniformly_pruned
+
+    machine = NoisyMachine(noise=0.0, drift=0.3, seed=3)
+    run = _run(machine, tmp_path, "baselines", uniform_baseline=[0.75, 0.5], max_iterations=1)
+    torch.manual_seed(0)
+    reference = TinyEncoderDecoder()
+    initial = run.summary["resource_before"]
+    for row in run.summary["uniform_baseline"]:
+        model = uniformly_pruned(reference, EXAMPLE, float(row["scale"]), 4, 4)
+        true_ratio = NoisyMachine.true_ms(model) / NoisyMachine.true_ms(reference)
+        assert float(row["resource"]) / initial == pytest.approx(true_ratio, rel=0.02)

@@ -728,11 +728,15 @@ class NetAdapt:
         before, after = self._timer().measure_many(models)
         return before.median_ms, after.median_ms
 
-    def _uniform_baseline(self, rd: RunDir, reference: nn.Module) -> list[dict]:
-        """Uniformly scaled networks, each given one short-term fine-tune, scored on val (for the trajectory)."""
+    def _uniform_baseline(self, rd: RunDir, reference: nn.Module, initial: float) -> list[dict]:
+        """Uniformly scaled networks, each given one short-term fine-tune, scored on val (for the trajectory).
+        On a measured oracle each is priced as the run's own networks are: paired with the reference in this
+        sitting (its saving on the reference's latency `initial`), not by one absolute reading."""
         path = rd.file("baseline.csv")
         rows = read_rows(path)
         done = {float(r["scale"]) for r in rows}
+        checker = (self._sampler(reference, dataclasses.replace(self._paired, min_rounds=self._paired.max_rounds))
+                   if self._paired is not None else None)
         for index, scale in enumerate(self.na.uniform_baseline):
             if scale in done:
                 continue
@@ -741,8 +745,12 @@ class NetAdapt:
             finetune(model, self.task, self.na.short_term, device=self.device, seed=self._seed(10_000, index),
                      workers=self.cfg.data.workers, progress=False, teacher=reference)
             metrics = self.task.evaluate(model, "val", device=self.device)
-            rows.append({"scale": scale, "resource": self._resource(model),
-                         **{f"val_{k}": v for k, v in metrics.items()}})
+            if checker is not None:
+                saving = checker.saving(lambda: copy.deepcopy(model), ("uniform", scale), 0.0).mean
+                resource = initial * (1 - saving)
+            else:
+                resource = self._resource(model)
+            rows.append({"scale": scale, "resource": resource, **{f"val_{k}": v for k, v in metrics.items()}})
             write_rows(path, ("scale", "resource"), rows)
         return rows
 
@@ -776,7 +784,7 @@ class NetAdapt:
         if getattr(current, "widths", None) is not None:
             manifest["model_widths"] = list(current.widths)
         rd.write_widths(manifest)
-        baseline = self._uniform_baseline(rd, reference)
+        baseline = self._uniform_baseline(rd, reference, initial)
         latency = self._measured_latency(reference, current)
         summary = {
             "oracle": self.oracle.name, "unit": self.oracle.unit, "target": oracle_target(self.oracle),
