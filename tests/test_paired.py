@@ -3,6 +3,7 @@
 import math
 import random
 
+import pandas as pd
 import pytest
 import torch
 from toys import TinyEncoderDecoder, ToyTask
@@ -205,3 +206,22 @@ def test_a_measured_oracle_prices_the_uniform_baselines_paired_with_the_referenc
         model = uniformly_pruned(reference, EXAMPLE, float(row["scale"]), 4, 4)
         true_ratio = NoisyMachine.true_ms(model) / NoisyMachine.true_ms(reference)
         assert float(row["resource"]) / initial == pytest.approx(true_ratio, rel=0.02)
+
+
+def test_with_screening_every_fine_tuned_width_is_the_one_its_screen_score_judged(tmp_path, monkeypatch):
+    # The screen ranks MAC-hinted widths; where the paired search moves a group's width, that width is
+    # screened too, so the recorded screen score (and the recovery it feeds) is the fine-tuned cut's.
+    judged = set()
+    screen = NetAdapt._screen
+
+    def spy(self, parent, groups, proposals):
+        judged.update((p.iteration, p.group, p.width) for p in proposals)
+        return screen(self, parent, groups, proposals)
+
+    monkeypatch.setattr(NetAdapt, "_screen", spy)
+    _run(NoisyMachine(noise=0.0, drift=0.0), tmp_path, "screened", top_k=1, bn_batches=1)
+    rows = pd.read_csv(tmp_path / "screened" / "proposals.csv")
+    fine_tuned = {(int(r.iteration), r.group, int(r.width)) for r in rows[rows["status"] == "done"].itertuples()}
+    assert fine_tuned and fine_tuned <= judged
+    # the case this is about happened: some group screened at its hinted width and again at a measured one
+    assert len(judged) > len({(i, g) for i, g, _ in judged})

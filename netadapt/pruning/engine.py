@@ -512,8 +512,14 @@ class NetAdapt:
                     return None  # no group can make the step, even halved
                 replaced = {p.group for p in measured}
                 proposals = [p for p in proposals if p.group not in replaced] + list(measured)
-                screen_of = {p.group: value for p, value in screened.items()}
-                screened.update({q: screen_of[q.group] for q in measured if q.group in screen_of})
+                # A measured width the screen did not judge (the MAC hint was off) is screened itself, so that
+                # proposals.csv and the recovery-aware ranking see the score of the cut that is fine-tuned.
+                screen_of = {p.group: (p.width, value) for p, value in screened.items()}
+                moved = [q for q in measured if q.group in screen_of and screen_of[q.group][0] != q.width]
+                screened.update({q: screen_of[q.group][1] for q in measured
+                                 if q.group in screen_of and q not in moved})
+                if moved:
+                    screened.update(self._screen(current, groups, moved))
                 to_run = [p for p in to_run if (p.group, p.width) not in done]
             else:
                 to_run, measured = self._confirm(current, groups, spare, to_run, screened, resource, target)
