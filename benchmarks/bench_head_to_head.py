@@ -147,9 +147,21 @@ def _earlier_rows(path: str | None, steps: int, test_samples: int) -> dict:
     return {(r["name"], None if r["knob"] is None else round(r["knob"], 6)): r for r in data["rows"]}
 
 
+def curve_at(rows: list[dict], family: str, latency_ms: float, metric: str) -> float | None:
+    """A baseline family's test metric at `latency_ms` measured: linear between its two nearest points on the
+    measured-latency axis (its networks at NetAdapt's latency included), None outside its range."""
+    points = sorted((r["latency_ms"], r[f"test_{metric}"]) for r in rows if r["family"] == family)
+    for (x0, y0), (x1, y1) in zip(points, points[1:]):
+        if x0 <= latency_ms <= x1:
+            return y0 if x1 == x0 else y0 + (y1 - y0) * (latency_ms - x0) / (x1 - x0)
+    return None
+
+
 def verdict(rows: list[dict], metric: str) -> dict:
     """The issue's targets, each met or missed: speedup and metric lost against the reference, and the margin
-    over the best baseline at NetAdapt's latency against twice the larger seed spread."""
+    over the best baseline at NetAdapt's latency against twice the larger seed spread. The margin is taken two
+    ways: against the baseline networks brought to NetAdapt's table-predicted latency (they measure a little
+    faster or slower), and against each baseline curve read at NetAdapt's measured latency."""
     by_name = {r["name"]: r for r in rows}
     ref, final = by_name["reference"], by_name["NetAdapt final"]
     at_latency = [r for r in rows if r["name"].endswith("(at NetAdapt's latency)")]
@@ -158,13 +170,20 @@ def verdict(rows: list[dict], metric: str) -> dict:
     lost = ref[f"test_{metric}"] - final[f"test_{metric}"]
     margin = final[f"test_{metric}"] - best[f"test_{metric}"]
     spread = max(final[f"test_{metric}_sd"], best[f"test_{metric}_sd"])
+    curves = {family: curve_at(rows, family, final["latency_ms"], metric) for family in ("uniform", "global_l2")}
+    read = {f: v for f, v in curves.items() if v is not None}
+    curve_margin = final[f"test_{metric}"] - max(read.values()) if read else None
     checks = {"speedup >= 2.0": speedup >= 2.0, "lost <= 0.01": lost <= 0.01,
               "margin >= 0.01": margin >= 0.01, "margin > 2 x spread": margin > 2 * spread}
     lines = [f"speedup {speedup:.2f}x, {metric} lost {lost:+.4f}; best baseline at NetAdapt's latency: {best['name']} "
              f"({best['latency_ms']:.2f} ms), margin {margin:+.4f}, larger seed spread {spread:.4f}"]
     lines += [f"  {name}: {'met' if ok else 'MISSED'}" for name, ok in checks.items()]
+    if curve_margin is not None:
+        lines.append(f"at NetAdapt's measured {final['latency_ms']:.2f} ms the curves read "
+                     + ", ".join(f"{f} {v:.4f}" for f, v in read.items())
+                     + f": margin {curve_margin:+.4f} over the best")
     return {"speedup": speedup, "lost": lost, "best_baseline": best["name"], "margin": margin, "spread": spread,
-            "checks": checks, "lines": lines}
+            "curves_at_measured_latency": curves, "curve_margin": curve_margin, "checks": checks, "lines": lines}
 
 
 def plot(rows: list[dict], metric: str, out: Path) -> None:
@@ -213,6 +232,11 @@ def main() -> None:
                         help="take the baselines' test scores from an earlier head-to-head JSON of the same reference, "
                              "steps and test split (rows matched by name and knob) instead of fine-tuning them "
                              "again; they are still rebuilt, and timed in this sitting")
+    parser.add_argument("--retime", default=None, metavar="JSON",
+                        help="fine-tune nothing: rebuild the networks of an earlier head-to-head JSON from their "
+                             "recorded widths, time them again in --sittings interleaved sittings, keep their scores, "
+                             "and give the verdict on the median latency over sittings (writes NAME-retimed.json)")
+    parser.add_argument("--sittings", type=int, default=5, help="with --retime: how many timing sittings")
     parser.add_argument("--work", default="runs/head-to-head", help="folder for the fine-tuned networks (resume)")
     parser.add_argument("--out", default="benchmarks/results/head-to-head", help="folder for the JSON and figure")
     args = parser.parse_args()
@@ -227,6 +251,9 @@ def main() -> None:
     metric = cfg.task.metric
     example = torch.zeros(1, 3, *cfg.input_size)
 
+    if args.retime:
+        retime(args, reference, example, metric, cfg.resource.threads, out)
+        return
     rows, models = [], []
     todo = candidates(run_dir, cfg, reference, args)
     if args.deciding_only:
@@ -284,6 +311,36 @@ def main() -> None:
         "benchmark": "head_to_head", "run_dir": str(run_dir), "config": cfg.name, "steps": args.steps,
         "test_samples": args.test_samples, "metric": metric, "waited_for_quiet_s": waited,
         "date": time.strftime("%Y-%m-%d"), "deciding_only": args.deciding_only, "rows": rows, "verdict": result})
+    plot(rows, metric, out / f"{name}.png")
+
+
+def retime(args, reference, example, metric: str, threads: int, out: Path) -> None:
+    """The networks of an earlier head-to-head, timed again in several sittings: latency is where the verdict
+    is most sensitive (a few percent between sittings moves a baseline along its curve)."""
+    with open(args.retime, encoding="utf-8") as fh:
+        earlier = json.load(fh)
+    rows = earlier["rows"]
+    models = [prune_to(reference, example, r["widths"]).eval() for r in rows]
+    waited = wait_until_quiet(max_wait=args.max_wait)
+    sittings = []
+    for sitting in range(args.sittings):  # each sitting: fresh sessions, all networks interleaved
+        timer = LatencyOracle(tuple(example.shape[2:]), threads=threads, repeats=args.repeats, rounds=args.rounds)
+        sittings.append([t.median_ms for t in timer.measure_many([copy.deepcopy(m).cpu() for m in models])])
+        print(f"sitting {sitting + 1}/{args.sittings}: " + ", ".join(
+            f"{r['name'][:24]} {sittings[-1][0] / ms:.3f}x" for r, ms in zip(rows, sittings[-1])
+            if r["family"] != "reference"))
+    for i, row in enumerate(rows):
+        row["latency_sittings_ms"] = [s[i] for s in sittings]
+        row["latency_ms"] = statistics.median(row["latency_sittings_ms"])
+        row["speedup_sittings"] = [s[0] / s[i] for s in sittings]
+    result = verdict(rows, metric)
+    for line in result["lines"]:
+        print(line)
+    name = Path(args.retime).stem + "-retimed"
+    write_json_atomic(out / f"{name}.json", {**earlier, "retimed_from": args.retime, "sittings": args.sittings,
+                                             "rounds": args.rounds, "repeats": args.repeats,
+                                             "waited_for_quiet_s": waited, "date": time.strftime("%Y-%m-%d"),
+                                             "rows": rows, "verdict": result})
     plot(rows, metric, out / f"{name}.png")
 
 
