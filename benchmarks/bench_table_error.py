@@ -90,7 +90,8 @@ def in_graph_part(cfg, table, widths, threads, calls=200, warmup=60) -> list[dic
             events = json.load(fh)
         runs = sorted(e["ts"] for e in events if e.get("cat") == "Session" and e.get("name") == "model_run")
         runs = runs[warmup:]
-        per_op: dict[str, np.ndarray] = defaultdict(lambda: np.zeros(len(runs)))
+        count = len(runs)
+        per_op: dict[str, np.ndarray] = defaultdict(lambda count=count: np.zeros(count))
         for e in events:
             if e.get("cat") != "Node" or not e.get("name", "").endswith("_kernel_time"):
                 continue

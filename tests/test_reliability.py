@@ -332,8 +332,8 @@ def second_line(text: str) -> str:
     (None, lambda m: {**m, "align": 0}, "{json}: align: expected an integer of at least 1, found 0; fix the value "
                                         "or rebuild the table with netadapt build-lut"),
     (None, lambda m: {**m, "calibration": {**m["calibration"], "slope": 2}},
-     "{json}: calibration.slope: unknown key (allowed: fit_mape, fitted_on, intercept_ms, scale); fix it or "
-     "rebuild the table with netadapt build-lut"),
+     "{json}: calibration.slope: unknown key (allowed: fit_mape, fitted_on, intercept_ms, reorder_ms, scale); "
+     "fix it or rebuild the table with netadapt build-lut"),
 ])
 def test_a_damaged_latency_table_is_an_error_naming_file_and_line(tmp_path, csv_edit, json_edit, message):
     path = table_copy(tmp_path, csv_edit, json_edit)

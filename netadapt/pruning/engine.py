@@ -752,7 +752,7 @@ class NetAdapt:
                      workers=self.cfg.data.workers, progress=False, teacher=reference)
             metrics = self.task.evaluate(model, "val", device=self.device)
             if checker is not None:
-                saving = checker.saving(lambda: copy.deepcopy(model), ("uniform", scale), 0.0).mean
+                saving = checker.saving(lambda m=model: copy.deepcopy(m), ("uniform", scale), 0.0).mean
                 resource = initial * (1 - saving)
             else:
                 resource = self._resource(model)
