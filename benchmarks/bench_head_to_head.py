@@ -325,7 +325,7 @@ def retime(args, reference, example, metric: str, threads: int, out: Path) -> No
     sittings = []
     for sitting in range(args.sittings):  # each sitting: fresh sessions, all networks interleaved
         timer = LatencyOracle(tuple(example.shape[2:]), threads=threads, repeats=args.repeats, rounds=args.rounds)
-        sittings.append([t.median_ms for t in timer.measure_many([copy.deepcopy(m).cpu() for m in models])])
+        sittings.append([t.median_ms for t in timer.measure_many(models)])
         print(f"sitting {sitting + 1}/{args.sittings}: " + ", ".join(
             f"{r['name'][:24]} {sittings[-1][0] / ms:.3f}x" for r, ms in zip(rows, sittings[-1])
             if r["family"] != "reference"))

@@ -29,6 +29,7 @@ import os
 import sys
 import tempfile
 from collections import defaultdict
+from itertools import zip_longest
 
 import numpy as np
 
@@ -135,8 +136,7 @@ def forms_part(cfg, table, report) -> dict:
 def joint_part(cfg, table, opts, widths) -> dict:
     template = model_template(cfg)
     calibration_set = calibration_widths(cfg, opts.calibration_networks, opts.seed, opts.granularity)
-    shapes = [x for pair in zip(calibration_set + [None] * len(widths), widths) for x in pair if x is not None]
-    shapes += calibration_set[len(widths):]
+    shapes = [x for pair in zip_longest(calibration_set, widths) for x in pair if x is not None]
     medians: dict[tuple, float] = {}
     for w, s in zip(shapes, network_samples(cfg, shapes, opts, opts.calibration_rounds)):
         medians.setdefault(tuple(w), median_of(s))

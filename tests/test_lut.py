@@ -448,8 +448,8 @@ def test_fit_calibration_recovers_the_reorder_term_and_the_table_applies_it():
     calibrated = table.with_calibration(calibration)
     assert calibrated.predict([narrow, narrow, dw(16)]) == pytest.approx(0.3 + 1.2 + 1.5 + 100.0 * load)
     # without narrow convs the term is absent from the fit: it cannot be told from the intercept
-    plain = [(s, ms) for s, ms in networks if narrow not in s]
-    assert fit_calibration(table, [(s, 0.3 + 0.6 * len(s)) for s, _ in plain]).reorder_ms == 0.0
+    plain = [[pw(16, 16)] * a + [dw(16)] * b for a, b in rng.integers(0, 5, size=(10, 2))]  # enough for every form
+    assert fit_calibration(table, [(s, 0.3 + 0.6 * len(s)) for s in plain]).reorder_ms == 0.0
 
 
 def test_a_non_numeric_reorder_term_is_refused_naming_the_key(tmp_path):

@@ -287,7 +287,7 @@ def fit_calibration(table: LatencyTable, networks: list[tuple[list[LayerSignatur
                 continue
             x = np.column_stack(columns + ([reorder] if with_reorder else []) + [ones])
             coef, *_ = np.linalg.lstsq(x, y, rcond=None)
-            if name == "single" and not with_reorder or np.all(coef[:-1] > 0):
+            if (name == "single" and not with_reorder) or np.all(coef[:-1] > 0):  # the plain form always stands
                 error = _loo_mape(x, y) if len(networks) >= 8 else 0.0
                 candidates.append((error, name, with_reorder, coef))
     _, name, with_reorder, coef = min(candidates, key=lambda c: c[0])

@@ -305,6 +305,12 @@ class NetAdapt:
         return PairedSampler(timer.block_timer(cpu), lambda m: timer.block_timer(m.cpu().eval()),
                              rule or self._paired)
 
+    def _reference_checker(self, reference: nn.Module) -> PairedSampler:
+        """Paired comparisons against the reference that always take max_rounds: the estimate is a latency the
+        run records (the current network's sets the step), not only a yes/no, and five rounds resolve "not yet"
+        long before they pin the value."""
+        return self._sampler(reference, dataclasses.replace(self._paired, min_rounds=self._paired.max_rounds))
+
     @staticmethod
     def _screen_order(to_run: list[Proposal], spare: list[Proposal], screened: dict) -> list[Proposal]:
         """The proposals to fine-tune, then the spare ones by screening score: who takes an unconfirmed place."""
@@ -376,10 +382,7 @@ class NetAdapt:
         bar = tqdm(total=self.na.max_iterations, initial=len(history), desc="netadapt", disable=not self.progress,
                    dynamic_ncols=True)
         stop = f"netadapt.max_iterations ({self.na.max_iterations}) reached"
-        # The current network's latency is an estimate the step is computed from, not only a yes/no on the
-        # budget, so it always gets max_rounds: five rounds resolve "not yet" long before they pin the value.
-        checker = (self._sampler(reference, dataclasses.replace(self._paired, min_rounds=self._paired.max_rounds))
-                   if self._paired is not None else None)
+        checker = self._reference_checker(reference) if self._paired is not None else None
         resource = initial
         try:
             for iteration in range(len(history), self.na.max_iterations + 1):
@@ -741,8 +744,7 @@ class NetAdapt:
         path = rd.file("baseline.csv")
         rows = read_rows(path)
         done = {float(r["scale"]) for r in rows}
-        checker = (self._sampler(reference, dataclasses.replace(self._paired, min_rounds=self._paired.max_rounds))
-                   if self._paired is not None else None)
+        checker = None
         for index, scale in enumerate(self.na.uniform_baseline):
             if scale in done:
                 continue
@@ -751,7 +753,8 @@ class NetAdapt:
             finetune(model, self.task, self.na.short_term, device=self.device, seed=self._seed(10_000, index),
                      workers=self.cfg.data.workers, progress=False, teacher=reference)
             metrics = self.task.evaluate(model, "val", device=self.device)
-            if checker is not None:
+            if self._paired is not None:
+                checker = checker or self._reference_checker(reference)  # built once, and only if needed
                 saving = checker.saving(lambda m=model: copy.deepcopy(m), ("uniform", scale), 0.0).mean
                 resource = initial * (1 - saving)
             else:
