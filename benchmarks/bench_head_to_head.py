@@ -10,7 +10,9 @@ sitting on a quiet machine:
 - the published pruned FastDepth shape, when the run prunes that model;
 - NetAdapt's final network and its networks after the `--intermediate` iterations;
 - the networks that decide the verdict, with `--seeds` seeds each: NetAdapt's final, and the uniform and global
-  L2 networks whose table-predicted latency matches it.
+  L2 networks whose table-predicted latency matches it;
+- with `--reference-control`, the unpruned reference given the same fine-tune (one seed): what the fine-tune alone
+  is worth, so that the metric lost by pruning is also read at equal training.
 
 Every fine-tuned network is written to WORK/NAME-stepsN-seedS.pt (`--work`) as it finishes, the networks that
 decide the verdict first, so a killed benchmark resumes where it stopped; timing happens once all are there.
@@ -55,7 +57,7 @@ from netadapt.runs.rundir import read_rows  # noqa: E402
 @dataclasses.dataclass(frozen=True)
 class Candidate:
     name: str
-    family: str  # reference | netadapt | uniform | global_l2 | published
+    family: str  # reference | reference_ft | netadapt | uniform | global_l2 | published
     knob: float | None  # the width factor, keep ratio or iteration
     seeds: int
     start: torch.nn.Module = dataclasses.field(repr=False)
@@ -76,8 +78,7 @@ def candidates(run_dir: Path, cfg, reference, args) -> list[Candidate]:
     last = len(read_rows(run_dir / "history.csv")) - 1
     final = netadapt_network(run_dir, reference, last, example)
     target = table.resource(final)
-    out = [Candidate("reference", "reference", None, 1, reference),
-           Candidate("NetAdapt final", "netadapt", float(last), args.seeds, final)]
+    out = [Candidate("reference", "reference", None, 1, reference)]
 
     def uniform(s):
         return uniformly_pruned(reference, example, s, na.granularity, na.min_channels)
@@ -85,11 +86,15 @@ def candidates(run_dir: Path, cfg, reference, args) -> list[Candidate]:
     def global_l2(k):
         return prune_to(reference, example, global_l2_widths(reference, example, k, na.granularity, na.min_channels))
 
-    # The networks that decide the verdict first, so that a benchmark stopped early has them.
+    # The networks that decide the verdict first, so that a benchmark stopped early has them; the baselines before
+    # NetAdapt's own seeds, whose spread has been the smaller.
     s, model = largest_fitting(uniform, table.resource, target, 0.05, 1.0)
     out.append(Candidate(f"uniform x{s:.3f} (at NetAdapt's latency)", "uniform", s, args.seeds, model))
     k, model = largest_fitting(global_l2, table.resource, target, 0.05, 1.0)
     out.append(Candidate(f"global L2 keep {k:.1%} (at NetAdapt's latency)", "global_l2", k, args.seeds, model))
+    out.append(Candidate("NetAdapt final", "netadapt", float(last), args.netadapt_seeds or args.seeds, final))
+    if args.reference_control:
+        out.append(Candidate("reference, same fine-tune", "reference_ft", None, 1, reference))
     for it in args.intermediate:
         if it < last:
             out.append(Candidate(f"NetAdapt iter {it}", "netadapt", float(it), 1,
@@ -178,11 +183,18 @@ def verdict(rows: list[dict], metric: str) -> dict:
     lines = [f"speedup {speedup:.2f}x, {metric} lost {lost:+.4f}; best baseline at NetAdapt's latency: {best['name']} "
              f"({best['latency_ms']:.2f} ms), margin {margin:+.4f}, larger seed spread {spread:.4f}"]
     lines += [f"  {name}: {'met' if ok else 'MISSED'}" for name, ok in checks.items()]
+    control = by_name.get("reference, same fine-tune")
+    lost_at_equal_training = None if control is None else control[f"test_{metric}"] - final[f"test_{metric}"]
+    if control is not None:
+        lines.append(f"the reference given the same fine-tune: {metric} {control[f'test_{metric}']:.4f} "
+                     f"({control[f'test_{metric}'] - ref[f'test_{metric}']:+.4f}); NetAdapt's loss at equal training "
+                     f"{lost_at_equal_training:+.4f}")
     if curve_margin is not None:
         lines.append(f"at NetAdapt's measured {final['latency_ms']:.2f} ms the curves read "
                      + ", ".join(f"{f} {v:.4f}" for f, v in read.items())
                      + f": margin {curve_margin:+.4f} over the best")
-    return {"speedup": speedup, "lost": lost, "best_baseline": best["name"], "margin": margin, "spread": spread,
+    return {"speedup": speedup, "lost": lost, "lost_at_equal_training": lost_at_equal_training,
+            "best_baseline": best["name"], "margin": margin, "spread": spread,
             "curves_at_measured_latency": curves, "curve_margin": curve_margin, "checks": checks, "lines": lines}
 
 
@@ -195,7 +207,7 @@ def plot(rows: list[dict], metric: str, out: Path) -> None:
     fig, ax = plt.subplots(figsize=(7, 4.5))
     styles = {"uniform": ("o-", "C1", "uniform width scaling"), "global_l2": ("s-", "C2", "global L2, one shot"),
               "netadapt": ("D-", "C0", "NetAdapt (iterations)"), "published": ("*", "C3", "published pruned shape"),
-              "reference": ("^", "k", "reference")}
+              "reference": ("^", "k", "reference"), "reference_ft": ("v", "0.4", "reference, same fine-tune")}
     for family, (marker, colour, label) in styles.items():
         points = sorted((r for r in rows if r["family"] == family), key=lambda r: r["latency_ms"])
         if not points:
@@ -218,6 +230,8 @@ def main() -> None:
     parser.add_argument("run_dir")
     parser.add_argument("--steps", type=int, default=1000, help="long-term fine-tune steps, the same for all")
     parser.add_argument("--seeds", type=int, default=3, help="seeds of the networks that decide the verdict")
+    parser.add_argument("--netadapt-seeds", type=int, default=None,
+                        help="seeds of NetAdapt's final network, if not --seeds")
     parser.add_argument("--test-samples", type=int, default=1000)
     parser.add_argument("--uniform", type=float, nargs="+", default=[0.9, 0.8, 0.7, 0.6, 0.5])
     parser.add_argument("--keep", type=float, nargs="+", default=[0.9, 0.8, 0.7, 0.6, 0.5])
@@ -225,6 +239,9 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=100, help="timed ONNX Runtime calls per model and round")
     parser.add_argument("--rounds", type=int, default=5)
     parser.add_argument("--max-wait", type=float, default=1800.0, help="seconds to wait for a quiet machine")
+    parser.add_argument("--reference-control", action="store_true",
+                        help="also give the unpruned reference the same fine-tune (one seed): the metric lost by "
+                             "pruning at equal training")
     parser.add_argument("--deciding-only", action="store_true",
                         help="only the reference and the networks that decide the verdict (no curves): "
                              "writes head-to-head-deciding.json")
@@ -257,7 +274,7 @@ def main() -> None:
     rows, models = [], []
     todo = candidates(run_dir, cfg, reference, args)
     if args.deciding_only:
-        todo = [c for c in todo if c.family == "reference" or c.name == "NetAdapt final"
+        todo = [c for c in todo if c.family in ("reference", "reference_ft") or c.name == "NetAdapt final"
                 or c.name.endswith("(at NetAdapt's latency)")]
     earlier = _earlier_rows(args.reuse_scores, args.steps, args.test_samples)
     for c in todo:
