@@ -183,7 +183,7 @@ def verdict(rows: list[dict], metric: str) -> dict:
     lines = [f"speedup {speedup:.2f}x, {metric} lost {lost:+.4f}; best baseline at NetAdapt's latency: {best['name']} "
              f"({best['latency_ms']:.2f} ms), margin {margin:+.4f}, larger seed spread {spread:.4f}"]
     lines += [f"  {name}: {'met' if ok else 'MISSED'}" for name, ok in checks.items()]
-    control = by_name.get("reference, same fine-tune")
+    control = next((r for r in rows if r["family"] == "reference_ft"), None)
     lost_at_equal_training = None if control is None else control[f"test_{metric}"] - final[f"test_{metric}"]
     if control is not None:
         lines.append(f"the reference given the same fine-tune: {metric} {control[f'test_{metric}']:.4f} "
