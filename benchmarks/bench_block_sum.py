@@ -27,7 +27,7 @@ sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 from quiet import wait_until_quiet  # noqa: E402
 
 from netadapt.io import write_json_atomic  # noqa: E402
-from netadapt.latency.build_lut import _builder, model_template, reference_widths  # noqa: E402
+from netadapt.latency.build_lut import model_builder, model_template, reference_widths  # noqa: E402
 from netadapt.latency.runtimes.onnx import OPSET, export_onnx, signature_onnx  # noqa: E402
 from netadapt.latency.runtimes.ort_timer import random_feed, time_models, time_sessions  # noqa: E402
 from netadapt.runs.config import load_config  # noqa: E402
@@ -81,7 +81,7 @@ def main() -> int:
     cfg = load_config(args.config)
     threads = cfg.resource.threads
     sigs = model_template(cfg).signatures
-    whole = export_onnx(_builder(cfg)(reference_widths(cfg)), tuple(cfg.input_size))
+    whole = export_onnx(model_builder(cfg)(reference_widths(cfg)), tuple(cfg.input_size))
     blocks = [signature_onnx(s) for s in sigs]
     idents = [identity_model([s.batch, s.in_channels, s.height, s.width], 2 if s.op == "add" else 1) for s in sigs]
     waited = wait_until_quiet()

@@ -38,7 +38,7 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from bench_headline import global_l2_widths, largest_fitting, paper_widths, prune_to  # noqa: E402
+from bench_headline import global_l2_widths, largest_fitting, paper_widths  # noqa: E402
 from quiet import wait_until_quiet  # noqa: E402
 
 from netadapt.app.plots import load_run_models  # noqa: E402
@@ -48,7 +48,7 @@ from netadapt.oracles.latency import LatencyOracle  # noqa: E402
 from netadapt.plugins.tasks import create_task  # noqa: E402
 from netadapt.pruning.engine import restore_pruned  # noqa: E402
 from netadapt.pruning.finetune import finetune  # noqa: E402
-from netadapt.pruning.groups import channel_groups  # noqa: E402
+from netadapt.pruning.groups import channel_groups, pruned_to_widths  # noqa: E402
 from netadapt.pruning.uniform import uniformly_pruned  # noqa: E402
 from netadapt.runs.checkpoint import read_checkpoint, save_checkpoint  # noqa: E402
 from netadapt.runs.rundir import read_rows  # noqa: E402
@@ -84,7 +84,8 @@ def candidates(run_dir: Path, cfg, reference, args) -> list[Candidate]:
         return uniformly_pruned(reference, example, s, na.granularity, na.min_channels)
 
     def global_l2(k):
-        return prune_to(reference, example, global_l2_widths(reference, example, k, na.granularity, na.min_channels))
+        widths = global_l2_widths(reference, example, k, na.granularity, na.min_channels)
+        return pruned_to_widths(reference, example, widths)
 
     # The networks that decide the verdict first, so that a benchmark stopped early has them; the baselines before
     # NetAdapt's own seeds, whose spread has been the smaller.
@@ -105,7 +106,8 @@ def candidates(run_dir: Path, cfg, reference, args) -> list[Candidate]:
         out.append(Candidate(f"global L2 keep {k:.0%}", "global_l2", k, 1, global_l2(k)))
     paper = paper_widths(reference, example, cfg)
     if paper is not None:
-        out.append(Candidate("published pruned shape", "published", None, 1, prune_to(reference, example, paper)))
+        published = pruned_to_widths(reference, example, paper)
+        out.append(Candidate("published pruned shape", "published", None, 1, published))
     return out
 
 
@@ -135,8 +137,8 @@ def _same_network(c: Candidate, row: dict, reference, example, na) -> bool:
     if c.family == "uniform":
         other = uniformly_pruned(reference, example, row["knob"], na.granularity, na.min_channels)
     else:
-        other = prune_to(reference, example,
-                         global_l2_widths(reference, example, row["knob"], na.granularity, na.min_channels))
+        widths = global_l2_widths(reference, example, row["knob"], na.granularity, na.min_channels)
+        other = pruned_to_widths(reference, example, widths)
     widths = [g.width for g in channel_groups(c.start, example)]
     return widths == [g.width for g in channel_groups(other, example)]
 
@@ -337,7 +339,7 @@ def retime(args, reference, example, metric: str, threads: int, out: Path) -> No
     with open(args.retime, encoding="utf-8") as fh:
         earlier = json.load(fh)
     rows = earlier["rows"]
-    models = [prune_to(reference, example, r["widths"]).eval() for r in rows]
+    models = [pruned_to_widths(reference, example, r["widths"]).eval() for r in rows]
     waited = wait_until_quiet(max_wait=args.max_wait)
     sittings = []
     for sitting in range(args.sittings):  # each sitting: fresh sessions, all networks interleaved

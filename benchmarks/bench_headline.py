@@ -12,7 +12,6 @@ Runtime only, with the run's thread count.
 from __future__ import annotations
 
 import argparse
-import copy
 import dataclasses
 import sys
 import time
@@ -30,7 +29,7 @@ from netadapt.io import write_json_atomic  # noqa: E402
 from netadapt.oracles import create_oracle  # noqa: E402
 from netadapt.oracles.latency import LatencyOracle  # noqa: E402
 from netadapt.pruning.finetune import finetune  # noqa: E402
-from netadapt.pruning.groups import channel_groups, channel_importance, prune_group  # noqa: E402
+from netadapt.pruning.groups import channel_groups, channel_importance, pruned_to_widths  # noqa: E402
 from netadapt.pruning.uniform import uniformly_pruned  # noqa: E402
 from netadapt.runs.config import load_config  # noqa: E402
 from netadapt.runs.rundir import read_rows  # noqa: E402
@@ -52,16 +51,6 @@ def largest_fitting(build, resource, target: float, lo: float, hi: float, steps:
         model = build(lo)
         best = (lo, model)
     return best
-
-
-def prune_to(model, example, widths: dict[str, int]):
-    """A copy of `model` with each named group pruned (by L2 norm) to the given width."""
-    pruned = copy.deepcopy(model)
-    for name, width in widths.items():
-        group = {g.name: g for g in channel_groups(pruned, example)}[name]
-        if width < group.width:
-            prune_group(pruned, group, width)
-    return pruned
 
 
 def global_l2_widths(model, example, keep_share: float, granularity: int, min_channels: int) -> dict[str, int]:
@@ -115,13 +104,13 @@ def main() -> None:
         target, 0.05, 1.0)
     candidates[f"uniform width x{scale:.2f}"] = uniform
     share, global_l2 = largest_fitting(
-        lambda k: prune_to(reference, example, global_l2_widths(reference, example, k, na.granularity,
+        lambda k: pruned_to_widths(reference, example, global_l2_widths(reference, example, k, na.granularity,
                                                                 na.min_channels)), oracle.resource,
         target, 0.05, 1.0)
     candidates[f"global L2, keep {share:.0%}"] = global_l2
     paper = paper_widths(reference, example, cfg)
     if paper is not None:
-        candidates["published pruned shape"] = prune_to(reference, example, paper)
+        candidates["published pruned shape"] = pruned_to_widths(reference, example, paper)
 
     rows = []
     for name, model in candidates.items():

@@ -24,10 +24,10 @@ import torch
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from bench_head_to_head import Candidate, fine_tuned  # noqa: E402
-from bench_headline import prune_to  # noqa: E402
 
 from netadapt.io import write_json_atomic  # noqa: E402
 from netadapt.plugins.tasks import create_task  # noqa: E402
+from netadapt.pruning.groups import pruned_to_widths  # noqa: E402
 from netadapt.runs.checkpoint import create_model  # noqa: E402
 from netadapt.runs.config import load_config  # noqa: E402
 
@@ -48,7 +48,7 @@ def main() -> None:
     reference = create_model(cfg)
     example = torch.zeros(1, 3, *cfg.input_size)
     widths = json.loads((run_dir / "widths.json").read_text())["groups"]
-    model = prune_to(reference, example, widths)
+    model = pruned_to_widths(reference, example, widths)
     recipe = dataclasses.replace(cfg.netadapt.long_term, steps=args.steps)
     start = time.perf_counter()
     Path(args.work).mkdir(parents=True, exist_ok=True)

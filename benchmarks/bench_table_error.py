@@ -40,9 +40,9 @@ from quiet import wait_until_quiet  # noqa: E402
 from netadapt.io import write_json_atomic  # noqa: E402
 from netadapt.latency.build_lut import (  # noqa: E402
     BuildOptions,
-    _builder,
     calibration_widths,
     fit_calibration,
+    model_builder,
     model_template,
     network_samples,
 )
@@ -76,7 +76,7 @@ def blocks_part(cfg, opts, widths, report_ms) -> list[dict]:
 
 def in_graph_part(cfg, table, widths, threads, calls=200, warmup=60) -> list[dict]:
     template = model_template(cfg)
-    build = _builder(cfg)
+    build = model_builder(cfg)
     rows = []
     for w in widths:
         isolated = defaultdict(float)

@@ -27,7 +27,8 @@ EXAMPLE = torch.randn(1, 3, 16, 16)
 
 # The quick FastDepth experiment scaled down to seconds: half the channels, 64x64 scenes, a few pretraining and
 # fine-tune steps, two iterations. RMSE as the metric: continuous, so proposals do not tie.
-QUICK = ["model.checkpoint=null", "resource.oracle=macs", "netadapt.top_k=null", "model.widths=[16,32,64,64,128,128,256,256,256,256,256,256,512,512,256,128,64,32,16]",
+QUICK = ["model.checkpoint=null", "resource.oracle=macs", "netadapt.top_k=null",
+         "model.widths=[16,32,64,64,128,128,256,256,256,256,256,256,512,512,256,128,64,32,16]",
          "input_size=[64,64]", "device=cpu", "data.train_samples=32", "data.val_samples=16", "data.test_samples=8",
          "pretrain.steps=10", "netadapt.max_iterations=2", "netadapt.short_term.steps=2",
          "netadapt.long_term.steps=0", "netadapt.uniform_baseline=[]", "resource.warmup=0", "resource.repeats=3",

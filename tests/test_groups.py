@@ -7,6 +7,7 @@ import torch
 from torch import nn
 
 from netadapt import create_model
+from netadapt.errors import ModelError
 from netadapt.models.resnet import BasicBlock
 from netadapt.pruning.groups import (
     UnsupportedOpError,
@@ -14,6 +15,7 @@ from netadapt.pruning.groups import (
     channel_importance,
     prune_group,
     pruned_copy,
+    pruned_to_widths,
 )
 from netadapt.runs.config import config_from_dict
 
@@ -221,3 +223,16 @@ def test_views_slices_and_pads_that_keep_the_channel_axis_are_channel_wise():
 def test_a_view_that_moves_channels_is_refused_naming_the_layer_before_it():
     with pytest.raises(UnsupportedOpError, match=r"^channel groups: op reshape/view \(\w+\) \(after layer 'conv'\)"):
         channel_groups(ChannelsIntoSpace(), X)
+
+
+def test_pruned_to_widths_cuts_the_named_groups_of_a_copy_and_names_an_unknown_group():
+    model = fastdepth()
+    pruned = pruned_to_widths(model, X, {"encoder.1+decoder.4": 24, "encoder.13": 2048, "decoder.5": 16})
+    widths = {g.name: g.width for g in channel_groups(pruned, X)}
+    assert widths["encoder.1+decoder.4"] == 24 and widths["decoder.5"] == 16
+    assert widths["encoder.13"] == 1024  # a width above the group's own leaves it as it is
+    assert [g.width for g in channel_groups(model, X)] == [w for _, w in FASTDEPTH_GROUPS]  # the original untouched
+    assert pruned(X).shape == model(X).shape
+    with pytest.raises(ModelError, match=r"^pruned_to_widths: no channel group 'encoder\.99' in this model; "
+                                         r"its groups: encoder\.0, encoder\.1\+decoder\.4, "):
+        pruned_to_widths(model, X, {"encoder.99": 8})

@@ -79,7 +79,8 @@ def test_the_report_renders_in_chromium_with_the_summarys_numbers(run_dir, tmp_p
         assert shown[f"test_after.{key}"] == _num(value)
         assert shown[f"test_before.{key}"] == _num(summary["test_before"][key])
     shot = tmp_path / "report.png"
-    assert _chromium("--window-size=1200,2000", f"--screenshot={shot}", (run_dir / "report.html").as_uri()).returncode == 0
+    page = (run_dir / "report.html").as_uri()
+    assert _chromium("--window-size=1200,2000", f"--screenshot={shot}", page).returncode == 0
     assert shot.stat().st_size > 10_000
 
 

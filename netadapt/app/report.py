@@ -126,7 +126,8 @@ def _verdict(summary: dict | None, history: list[dict]) -> str:
     before, after = summary["resource_before"], summary["resource_after"]
     target = summary.get("target") or ("counted" if unit != "ms" else "target not recorded")
     rows = [("resource (" + html.escape(summary["oracle"]) + " oracle, " + html.escape(target) + ")",
-             _span("resource_before", format_resource(before, unit)), _span("resource_after", format_resource(after, unit)),
+             _span("resource_before", format_resource(before, unit)),
+             _span("resource_after", format_resource(after, unit)),
              f"{before / max(after, 1e-12):.2f}x; budget {_span('budget', format_resource(summary['budget'], unit))}")]
     if summary.get("latency_before_ms") is not None:
         lb, la = summary["latency_before_ms"], summary["latency_after_ms"]

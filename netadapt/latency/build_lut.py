@@ -41,10 +41,10 @@ from netadapt.latency.table import (
 )
 from netadapt.plugins.runtimes import get_runtime
 
-__all__ = ["build_lut", "BuildOptions", "BuildReport", "model_template", "reference_widths", "couple_widths",
-           "random_widths", "axis_points", "enumerate_signatures", "fit_calibration", "build_table", "write_bundle",
-           "import_measurements", "measure_networks", "network_samples", "signature_clock", "calibration_widths",
-           "default_table_path"]
+__all__ = ["build_lut", "BuildOptions", "BuildReport", "model_builder", "model_template", "reference_widths",
+           "couple_widths", "random_widths", "axis_points", "enumerate_signatures", "fit_calibration", "build_table",
+           "write_bundle", "import_measurements", "measure_networks", "network_samples", "signature_clock",
+           "calibration_widths", "default_table_path"]
 
 
 @dataclass(frozen=True)
@@ -111,7 +111,8 @@ def couple_widths(cfg: Any, space: ShapeSpace | None = None) -> Callable[[list[i
     return _space(cfg, space).couple
 
 
-def _builder(cfg: Any, space: ShapeSpace | None = None) -> Callable[[tuple[int, ...]], Any]:
+def model_builder(cfg: Any, space: ShapeSpace | None = None) -> Callable[[tuple[int, ...]], Any]:
+    """A function building the configured model at a widths tuple (untrained), for timing whole networks."""
     return _space(cfg, space).build
 
 
@@ -212,7 +213,7 @@ def signature_clock(opts: BuildOptions) -> str:
 def measure_networks(cfg: Any, widths_list: list[tuple[int, ...]], opts: BuildOptions, chunk: int = 12,
                      space: ShapeSpace | None = None) -> list[float]:
     """Median end-to-end latency (ms) of the configured model at each widths, timed interleaved in chunks."""
-    build = _builder(cfg, space)
+    build = model_builder(cfg, space)
     runtime = get_runtime(opts.backend)
     out: list[float] = []
     for start in range(0, len(widths_list), chunk):
@@ -236,7 +237,7 @@ def network_samples(cfg: Any, widths_list: list[tuple[int, ...]], opts: BuildOpt
     """Wall-time samples [network][round][call] (ms) of the configured model at each widths, all timed round-robin
     in one set, so a drift of the shared machine touches every network alike. Each round runs each network for
     `block_warmup` untimed calls, then `calls_per_round` timed ones."""
-    build = _builder(cfg, space)
+    build = model_builder(cfg, space)
     models = [build(w) for w in widths_list]
     per_block = calls_per_round + block_warmup
     samples = get_runtime(opts.backend).network_samples(models, tuple(cfg.input_size), opts.threads, opts.device,

@@ -74,9 +74,13 @@ class Calibration:
     fit_mape: float | None = None
     reorder_ms: float = 0.0
 
+    def terms(self, sums: dict[str, float], reorder: float = 0.0) -> dict[str, float]:
+        """The prediction's terms (ms): each kind's scaled table sum, the reorder term and the intercept."""
+        scaled = {k: self.scale.get(k, 1.0) * v for k, v in sums.items()}
+        return {**scaled, "reorder": self.reorder_ms * reorder, "intercept": self.intercept_ms}
+
     def apply(self, sums: dict[str, float], reorder: float = 0.0) -> float:
-        return (self.intercept_ms + sum(self.scale.get(k, 1.0) * v for k, v in sums.items())
-                + self.reorder_ms * reorder)
+        return sum(self.terms(sums, reorder).values())
 
 
 @dataclass(frozen=True)
@@ -449,11 +453,10 @@ class LatencyTable:
         the memory-bound kinds, the reorder term and the intercept; they sum to `predict`."""
         sigs = list(signatures)
         sums = kind_sums((s, self.layer_ms(s)) for s in sigs)
-        cal = self.meta.calibration
-        scaled = {k: cal.scale.get(k, 1.0) * v for k, v in sums.items()}
-        return {"conv": scaled["conv"] + scaled["deconv"], "dwconv": scaled["dwconv"],
-                "memory": sum(scaled[k] for k in MEMORY_KINDS),
-                "reorder": cal.reorder_ms * reorder_load(sigs, self.meta.align), "intercept": cal.intercept_ms}
+        terms = self.meta.calibration.terms(sums, reorder_load(sigs, self.meta.align))
+        return {"conv": terms["conv"] + terms["deconv"], "dwconv": terms["dwconv"],
+                "memory": sum(terms[k] for k in MEMORY_KINDS), "reorder": terms["reorder"],
+                "intercept": terms["intercept"]}
 
     def breakdown(self, signatures: Iterable[LayerSignature]) -> dict[str, float]:
         """Calibrated time per signature (the intercept left out), keyed by position and label."""

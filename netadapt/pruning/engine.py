@@ -57,8 +57,8 @@ from netadapt.runs.rundir import RunDir, read_rows, write_rows
 # error and any measurement's resolution, so a smaller step would be steered by noise (docs/netadapt.md).
 MAX_HALVINGS = 4
 
-__all__ = ["MAX_HALVINGS", "Proposal", "ProposalOutcome", "NetAdaptResult", "NetAdapt", "score_proposal", "selection_key",
-           "state_hash", "restore_pruned", "reestimate_batchnorm"]
+__all__ = ["MAX_HALVINGS", "Proposal", "ProposalOutcome", "NetAdaptResult", "NetAdapt", "score_proposal",
+           "selection_key", "state_hash", "restore_pruned", "reestimate_batchnorm"]
 
 
 @dataclass(frozen=True)
@@ -215,7 +215,8 @@ class NetAdapt:
             raise ConfigError(
                 f"resource.budget: not reachable: the smallest network (every group at "
                 f"{max(self.na.min_channels, self.na.granularity)} channels"
-                f"{', but those netadapt.exclude names' if self.na.exclude else ''}) costs {floor:.4g} {self.oracle.unit}, "
+                f"{', but those netadapt.exclude names' if self.na.exclude else ''}) "
+                f"costs {floor:.4g} {self.oracle.unit}, "
                 f"above the budget {budget:.4g}; raise the budget or lower netadapt.min_channels"
             )
         cap = self.na.initial_reduction / (1 - self.na.decay) if self.na.decay < 1 else math.inf
@@ -797,7 +798,8 @@ class NetAdapt:
         latency = self._measured_latency(reference, current)
         summary = {
             "oracle": self.oracle.name, "unit": self.oracle.unit, "target": oracle_target(self.oracle),
-            "resource_before": initial, "resource_after": measured if measured is not None else self._resource(current), "budget": budget,
+            "resource_before": initial,
+            "resource_after": measured if measured is not None else self._resource(current), "budget": budget,
             "budget_met": stop == "budget met", "stop_reason": stop,
             "iterations": len(prune_history), "metric": self.task.metric,
             "test_before": reference_test["test"], "test_after": final_test,

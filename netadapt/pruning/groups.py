@@ -34,6 +34,7 @@ __all__ = [
     "keep_indices",
     "prune_group",
     "pruned_copy",
+    "pruned_to_widths",
     "register_channel_rule",
     "UnsupportedOpError",
 ]
@@ -630,3 +631,21 @@ def pruned_copy(model: nn.Module, group: ChannelGroup, keep: int | Sequence[int]
     prune_group(clone, group, keep)
     return clone
 
+
+
+def pruned_to_widths(model: nn.Module, example_inputs: torch.Tensor | Sequence,
+                     widths: dict[str, int]) -> nn.Module:
+    """A deep copy of `model` with each named group pruned (by L2 norm) to the given width, in the given order.
+
+    A width at or above the group's own leaves it as it is; a name that is not one of the model's groups is an
+    error that lists them.
+    """
+    clone = copy.deepcopy(model)
+    for name, width in widths.items():
+        groups = {g.name: g for g in channel_groups(clone, example_inputs)}
+        if name not in groups:
+            raise ModelError(f"pruned_to_widths: no channel group {name!r} in this model; its groups: "
+                             f"{', '.join(groups)}")
+        if width < groups[name].width:
+            prune_group(clone, groups[name], width)
+    return clone

@@ -2,13 +2,12 @@
 
 from __future__ import annotations
 
-import copy
 import math
 
 import torch
 from torch import nn
 
-from netadapt.pruning.groups import channel_groups, prune_group
+from netadapt.pruning.groups import channel_groups, pruned_to_widths
 
 __all__ = ["uniform_widths", "uniformly_pruned"]
 
@@ -27,13 +26,7 @@ def uniformly_pruned(model: nn.Module, example: torch.Tensor, scale: float, gran
                      min_channels: int, exclude: tuple[str, ...] = ()) -> nn.Module:
     """A copy of `model` with every group (but those `exclude` names) pruned (by L2 norm) to `scale` of its
     width."""
-    pruned = copy.deepcopy(model)
-    groups = channel_groups(pruned, example, exclude=exclude)
     targets = {}
-    for g in groups:  # a GroupNorm's group count makes the grid coarser for its group
+    for g in channel_groups(model, example, exclude=exclude):  # a GroupNorm's group count coarsens its grid
         targets.update(uniform_widths({g.name: g.width}, scale, math.lcm(granularity, g.multiple_of), min_channels))
-    for name, width in targets.items():
-        current = {g.name: g for g in channel_groups(pruned, example)}[name]
-        if width < current.width:
-            prune_group(pruned, current, width)
-    return pruned
+    return pruned_to_widths(model, example, targets)
