@@ -104,9 +104,9 @@ def main() -> None:
         target, 0.05, 1.0)
     candidates[f"uniform width x{scale:.2f}"] = uniform
     share, global_l2 = largest_fitting(
-        lambda k: pruned_to_widths(reference, example, global_l2_widths(reference, example, k, na.granularity,
-                                                                na.min_channels)), oracle.resource,
-        target, 0.05, 1.0)
+        lambda k: pruned_to_widths(reference, example,
+                                   global_l2_widths(reference, example, k, na.granularity, na.min_channels)),
+        oracle.resource, target, 0.05, 1.0)
     candidates[f"global L2, keep {share:.0%}"] = global_l2
     paper = paper_widths(reference, example, cfg)
     if paper is not None:

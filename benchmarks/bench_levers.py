@@ -86,7 +86,7 @@ def variant_row(name: str, folder: Path, wall_s: float | None, metric: str) -> d
             "search_s": sum(float(h["seconds"]) for h in history), "run_wall_s": wall_s,
             "fine_tuned": sum(p["status"] == "done" for p in proposals),
             "screened_out": sum(p["status"] == "screened_out" for p in proposals),
-            "resource_after": summary["resource_after"], "budget_met": summary["resource_after"] <= summary["budget"],
+            "resource_after": summary["resource_after"], "budget_met": summary["budget_met"],
             f"test_{metric}_before": summary["test_before"][metric],
             f"test_{metric}": summary["test_after"][metric],
             "widths": [int(w) for w in history[-1]["widths"].split()] if history else None}

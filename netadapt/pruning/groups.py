@@ -632,7 +632,6 @@ def pruned_copy(model: nn.Module, group: ChannelGroup, keep: int | Sequence[int]
     return clone
 
 
-
 def pruned_to_widths(model: nn.Module, example_inputs: torch.Tensor | Sequence,
                      widths: dict[str, int]) -> nn.Module:
     """A deep copy of `model` with each named group pruned (by L2 norm) to the given width, in the given order.
@@ -641,11 +640,12 @@ def pruned_to_widths(model: nn.Module, example_inputs: torch.Tensor | Sequence,
     error that lists them.
     """
     clone = copy.deepcopy(model)
+    groups = {g.name: g for g in channel_groups(clone, example_inputs)}
     for name, width in widths.items():
-        groups = {g.name: g for g in channel_groups(clone, example_inputs)}
         if name not in groups:
             raise ModelError(f"pruned_to_widths: no channel group {name!r} in this model; its groups: "
                              f"{', '.join(groups)}")
         if width < groups[name].width:
             prune_group(clone, groups[name], width)
+            groups = {g.name: g for g in channel_groups(clone, example_inputs)}  # members refer to the old layers
     return clone
