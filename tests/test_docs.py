@@ -38,3 +38,20 @@ def test_every_cli_command_is_documented():
     sub = next(a for a in build_parser()._actions if a.dest == "command")
     missing = [name for name in sub.choices if f"`netadapt {name}" not in text]
     assert not missing, f"undocumented commands: {missing}"
+
+
+def test_every_import_in_the_docs_resolves(monkeypatch):
+    import glob
+    import importlib
+    import re
+
+    pages = glob.glob(os.path.join(DOCS, "*.md")) + [os.path.join(DOCS, "..", "README.md")]
+    pattern = re.compile(r"^\s*from (netadapt[\w.]*|bench_\w+) import ([\w, ]+)$", re.MULTILINE)
+    monkeypatch.syspath_prepend(os.path.join(DOCS, "..", "benchmarks"))
+    broken = []
+    for page in pages:
+        for module, names in pattern.findall(open(page, encoding="utf-8").read()):
+            loaded = importlib.import_module(module)
+            broken += [f"{os.path.basename(page)}: from {module} import {n.strip()}"
+                       for n in names.split(",") if not hasattr(loaded, n.strip())]
+    assert not broken, f"imports in the docs that no longer resolve: {broken}"
