@@ -209,6 +209,7 @@ def plot(rows: list[dict], metric: str, out: Path) -> None:
     fig, ax = plt.subplots(figsize=(7, 4.5))
     styles = {"uniform": ("o-", "C1", "uniform width scaling"), "global_l2": ("s-", "C2", "global L2, one shot"),
               "netadapt": ("D-", "C0", "NetAdapt (iterations)"), "published": ("*", "C3", "published pruned shape"),
+              "random": ("x", "C4", "random width profiles"),
               "reference": ("^", "k", "reference"), "reference_ft": ("v", "0.4", "reference, same fine-tune")}
     for family, (marker, colour, label) in styles.items():
         points = sorted((r for r in rows if r["family"] == family), key=lambda r: r["latency_ms"])

@@ -82,7 +82,19 @@ def test_unet_traces_into_tabulated_signatures_with_channel_concats():
     assert [s.label() for s in concats][0] == "concat 64+32 @8x8 b1"
 
 
-def test_the_experiments_load():
+REFERENCE = "experiments/references/unet-seg.pt"
+REFERENCE_SHA256 = "f2ccca6aec20b483a04e0a6b84ec0300b3e57a39519d4d312aa8e9d062e71a20"  # docs/training.md
+
+
+def test_the_experiments_load_and_start_from_the_shipped_reference():
+    import hashlib
+    from pathlib import Path
+
+    path = Path(__file__).parent.parent / REFERENCE
+    assert hashlib.sha256(path.read_bytes()).hexdigest() == REFERENCE_SHA256
+    assert path.stat().st_size <= 20 * 2**20
     for name in ("unet-seg", "unet-seg-quick"):
-        cfg = load_config(f"experiments/{name}.yaml")
+        cfg = load_config(path.parent.parent / f"{name}.yaml")
         assert cfg.model.name == "unet" and cfg.task.name == "segmentation" and cfg.resource.oracle == "lut"
+        assert cfg.model.checkpoint == REFERENCE, name
+        create_model(cfg)  # loads: widths and keys fit

@@ -2,6 +2,7 @@
 
 import json
 import math
+import re
 import subprocess
 import sys
 
@@ -101,6 +102,20 @@ def test_train_then_eval_cli(write_yaml, tmp_path, capsys):
     assert main(["eval", path, "--checkpoint", str(out / "model.pt"), "--json"]) == 0
     metrics = json.loads(capsys.readouterr().out)
     assert 0.0 <= metrics["delta1"] <= 1.0
+
+
+def test_train_cli_reports_the_tasks_own_metrics(write_yaml, tmp_path, capsys):
+    path = write_yaml(
+        "name: tiny-seg\ninput_size: [32, 32]\ndevice: cpu\n"
+        "model: {name: unet, base_width: 8, num_classes: 6}\n"
+        "task: {name: segmentation, metric: miou}\n"
+        "data: {train_samples: 8, val_samples: 2, test_samples: 2}\n"
+        "pretrain: {steps: 2, batch_size: 2}\n"
+    )
+    capsys.readouterr()
+    assert main(["train", path, "--out", str(tmp_path / "ref")]) == 0
+    assert re.search(r"trained 2 steps in .*; val miou \d\.\d{3}, pixel_acc \d\.\d{3}$",
+                     capsys.readouterr().out.splitlines()[-2])
 
 
 def test_two_processes_train_the_same_reference(write_yaml, tmp_path):

@@ -87,9 +87,9 @@ def _cmd_train(args: argparse.Namespace) -> int:
     cfg = load_config(args.config, args.overrides)
     out = args.out or f"runs/{cfg.name}/reference"
     summary = train_reference(cfg, out, resume=args.resume)
-    val = summary["val"]
+    scores = ", ".join(f"{name} {value:.3f}" for name, value in summary["val"].items())
     print(f"trained {summary['steps']} steps in {summary['seconds']:.0f} s ({summary['images_per_s']:.1f} img/s); "
-          f"val delta1 {val['delta1']:.3f}, rmse {val['rmse']:.3f} m")
+          f"val {scores}")
     print(f"checkpoint: {out}/model.pt")
     return 0
 
