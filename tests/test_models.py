@@ -5,6 +5,7 @@ import itertools
 import pytest
 import torch
 from torch.utils.flop_counter import FlopCounterMode
+from toys import shipped_reference_configs
 
 from netadapt import create_model, list_models
 from netadapt.complexity import count_complexity
@@ -200,16 +201,7 @@ REFERENCE_SHA256 = "50c39b679c9fd6753576cdbf42298476d215849d0a96fcc6204824984855
 
 
 def test_the_shipped_reference_is_the_documented_file_and_every_fastdepth_experiment_starts_from_it():
-    import hashlib
-    from pathlib import Path
-
-    from netadapt import load_config
-
-    path = Path(__file__).parent.parent / REFERENCE
-    assert hashlib.sha256(path.read_bytes()).hexdigest() == REFERENCE_SHA256
-    assert path.stat().st_size <= 20 * 2**20
-    for name in ("fastdepth", "fastdepth-mid", "fastdepth-quick"):
-        cfg = load_config(path.parent.parent / f"{name}.yaml")
-        assert cfg.model.checkpoint == REFERENCE, name
-    net = create_model(load_config(path.parent.parent / "fastdepth.yaml"))  # loads: widths and keys fit
+    flagship, _, _ = shipped_reference_configs(REFERENCE, REFERENCE_SHA256, ("fastdepth", "fastdepth-mid",
+                                                                             "fastdepth-quick"))
+    net = create_model(flagship)  # loads: widths and keys fit
     assert sum(p.numel() for p in net.parameters()) == pytest.approx(3.93e6, rel=0.01)

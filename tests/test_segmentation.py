@@ -2,11 +2,12 @@
 
 import pytest
 import torch
+from toys import shipped_reference_configs
 
 from netadapt import create_model
 from netadapt.errors import ConfigError, ModelError
 from netadapt.latency.onnx_graph import trace_signatures
-from netadapt.runs.config import config_from_dict, load_config
+from netadapt.runs.config import config_from_dict
 from netadapt.tasks import create_task
 from netadapt.tasks.segmentation import confusion_matrix, segmentation_metrics
 
@@ -87,14 +88,6 @@ REFERENCE_SHA256 = "f2ccca6aec20b483a04e0a6b84ec0300b3e57a39519d4d312aa8e9d062e7
 
 
 def test_the_experiments_load_and_start_from_the_shipped_reference():
-    import hashlib
-    from pathlib import Path
-
-    path = Path(__file__).parent.parent / REFERENCE
-    assert hashlib.sha256(path.read_bytes()).hexdigest() == REFERENCE_SHA256
-    assert path.stat().st_size <= 20 * 2**20
-    for name in ("unet-seg", "unet-seg-quick"):
-        cfg = load_config(path.parent.parent / f"{name}.yaml")
+    for cfg in shipped_reference_configs(REFERENCE, REFERENCE_SHA256, ("unet-seg", "unet-seg-quick")):
         assert cfg.model.name == "unet" and cfg.task.name == "segmentation" and cfg.resource.oracle == "lut"
-        assert cfg.model.checkpoint == REFERENCE, name
         create_model(cfg)  # loads: widths and keys fit

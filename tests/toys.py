@@ -63,3 +63,20 @@ class ToyTask:
         mae = float((model(x) - y).abs().mean())
         model.train(was)
         return {"score": 1 - mae, "mae": mae}
+
+
+def shipped_reference_configs(reference: str, sha256: str, experiments: tuple[str, ...]) -> list:
+    """The named experiments' configs, after checking that the shipped reference checkpoint (a path from the
+    repository root) is the documented file, within 20 MB, and that every one of them starts from it."""
+    import hashlib
+    from pathlib import Path
+
+    from netadapt import load_config
+
+    root = Path(__file__).parent.parent
+    path = root / reference
+    assert hashlib.sha256(path.read_bytes()).hexdigest() == sha256
+    assert path.stat().st_size <= 20 * 2**20
+    configs = [load_config(root / "experiments" / f"{name}.yaml") for name in experiments]
+    assert [cfg.model.checkpoint for cfg in configs] == [reference] * len(experiments)
+    return configs
