@@ -33,7 +33,7 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from bench_head_to_head import Candidate, fine_tuned, netadapt_network, verdict  # noqa: E402
+from bench_head_to_head import Candidate, fine_tuned, netadapt_network  # noqa: E402
 from bench_headline import largest_fitting  # noqa: E402
 
 from netadapt.app.plots import load_run_models  # noqa: E402
@@ -41,17 +41,17 @@ from netadapt.io import write_json_atomic  # noqa: E402
 from netadapt.oracles import create_oracle  # noqa: E402
 from netadapt.plugins.tasks import create_task  # noqa: E402
 from netadapt.pruning.groups import channel_groups, pruned_to_widths  # noqa: E402
+from netadapt.pruning.uniform import uniform_widths  # noqa: E402
 from netadapt.runs.rundir import read_rows  # noqa: E402
 
 
-def profile_widths(widths: dict[str, int], factors: dict[str, float], scale: float, granularity: int,
+def profile_widths(groups, factors: dict[str, float], scale: float, granularity: int,
                    min_channels: int) -> dict[str, int]:
-    """Each group's width times scale x its factor, rounded to the grid, at least the floor, at most as is."""
-    floor = max(min_channels, granularity)
+    """Each group's width times scale x its factor, on the grid `uniformly_pruned` uses for that group."""
     out = {}
-    for name, width in widths.items():
-        target = int(round(width * scale * factors[name] / granularity)) * granularity
-        out[name] = min(width, max(floor, target))
+    for g in groups:
+        out.update(uniform_widths({g.name: g.width}, scale * factors[g.name],
+                                  math.lcm(granularity, g.multiple_of), min_channels))
     return out
 
 
@@ -87,15 +87,15 @@ def main() -> None:
     example = torch.zeros(1, 3, *cfg.input_size)
     last = len(read_rows(run_dir / "history.csv")) - 1
     target = table.resource(netadapt_network(run_dir, reference, last, example))
-    widths = {g.name: g.width for g in channel_groups(reference, example)}
+    groups = channel_groups(reference, example)
 
     rows = list(earlier["rows"])
     uniform = next(r for r in rows if r["family"] == "uniform")
     for i in range(args.profiles):
-        factors = random_factors(list(widths), i, args.spread)
+        factors = random_factors([g.name for g in groups], i, args.spread)
         def build(s, factors=factors):
             return pruned_to_widths(reference, example,
-                                    profile_widths(widths, factors, s, na.granularity, na.min_channels))
+                                    profile_widths(groups, factors, s, na.granularity, na.min_channels))
 
         scale, model = largest_fitting(build, table.resource, target, 0.05, 1.0 / min(factors.values()))
         start = time.perf_counter()
@@ -113,8 +113,7 @@ def main() -> None:
               f"{uniform['name']}")
         write_json_atomic(args.out, {**earlier, "benchmark": "random_profiles", "against": args.against,
                                      "profiles": i + 1, "spread": args.spread, "seed": args.seed,
-                                     "target_ms": target, "date": time.strftime("%Y-%m-%d"), "rows": rows,
-                                     "verdict": verdict(rows, metric) if "latency_ms" in rows[0] else None})
+                                     "target_ms": target, "date": time.strftime("%Y-%m-%d"), "rows": rows})
 
 
 if __name__ == "__main__":
