@@ -1,10 +1,10 @@
 """NetAdapt against width scaling at equal measured latency: the curves, the points, and the verdict.
 
-From a finished NetAdapt run, every network below gets the same long-term fine-tune (the run's
-`netadapt.long_term` recipe with `--steps` steps, distillation as the run configures it) from the reference's
-weights (baselines) or from its iteration checkpoint (NetAdapt), is scored on a test split of `--test-samples`
-scenes, predicted by the run's latency table, and finally timed end to end in ONNX Runtime, all interleaved in one
-sitting on a quiet machine:
+From a finished NetAdapt run, every network below gets the same long-term fine-tune (the run's `netadapt.long_term`
+recipe with `--steps` steps, distillation as the run configures it unless `--distill`) from the reference's weights
+(baselines) or from its iteration checkpoint (NetAdapt), is scored on a test split of `--test-samples` scenes,
+predicted by the run's latency table, and finally timed end to end in ONNX Runtime, all interleaved in one sitting
+on a quiet machine:
 
 - uniform width scaling at each `--uniform` factor, and one-shot global L2 pruning at each `--keep` ratio (curves);
 - the published pruned FastDepth shape, when the run prunes that model;
@@ -116,17 +116,23 @@ def fine_tuned(work: Path, c: Candidate, seed: int, cfg, task, reference, recipe
     model = copy.deepcopy(c.start)
     if c.family == "reference":
         return model
-    path = work / f"{c.name.replace(' ', '_').replace('%', 'pct')}-steps{recipe.steps}-seed{seed}.pt"
+    # A distillation weight other than the run's gets its own file; the run's keeps the name it always had.
+    tag = "" if recipe.distill == cfg.netadapt.long_term.distill else f"-distill{recipe.distill:g}"
+    path = work / f"{c.name.replace(' ', '_').replace('%', 'pct')}-steps{recipe.steps}{tag}-seed{seed}.pt"
     if path.is_file():
         payload = read_checkpoint(path)
         if payload["extra"].get("steps") != recipe.steps:
             raise SystemExit(f"{path}: fine-tuned for {payload['extra'].get('steps')} steps, not {recipe.steps}; "
                              "delete it or use another --work folder")
+        if payload["extra"].get("distill", cfg.netadapt.long_term.distill) != recipe.distill:
+            raise SystemExit(f"{path}: fine-tuned with distill {payload['extra']['distill']}, not {recipe.distill}; "
+                             "delete it or use another --work folder")
         model.load_state_dict(payload["state_dict"])
         return model
     finetune(model, task, recipe, seed=cfg.seed + 1 + 1000 * seed, progress=True, desc=f"{c.name[:24]} s{seed}",
              teacher=reference)
-    save_checkpoint(path, model, cfg.model, extra={"candidate": c.name, "seed": seed, "steps": recipe.steps})
+    save_checkpoint(path, model, cfg.model, extra={"candidate": c.name, "seed": seed, "steps": recipe.steps,
+                                                      "distill": recipe.distill})
     return model
 
 
@@ -143,11 +149,14 @@ def _same_network(c: Candidate, row: dict, reference, example, na) -> bool:
     return widths == [g.width for g in channel_groups(other, example)]
 
 
-def _earlier_rows(path: str | None, steps: int, test_samples: int) -> dict:
-    """{(name, knob): row} of an earlier head-to-head JSON made with the same steps and test split."""
+def _earlier_rows(path: str | None, steps: int, test_samples: int, distill: float) -> dict:
+    """{(name, knob): row} of an earlier head-to-head JSON made with the same steps, distillation and test split
+    (JSONs from before the distillation was recorded used the run's own, which `distill` is unless overridden)."""
     if path is None:
         return {}
     data = json.loads(Path(path).read_text())
+    if data.get("distill", distill) != distill:
+        raise SystemExit(f"--reuse-scores {path}: fine-tuned with distill {data['distill']}, not {distill}")
     if data["steps"] != steps or data["test_samples"] != test_samples:
         raise SystemExit(f"--reuse-scores {path}: made with {data['steps']} steps and {data['test_samples']} test "
                          f"scenes, not {steps} and {test_samples}")
@@ -172,9 +181,15 @@ def verdict(rows: list[dict], metric: str) -> dict:
     by_name = {r["name"]: r for r in rows}
     ref, final = by_name["reference"], by_name["NetAdapt final"]
     at_latency = [r for r in rows if r["name"].endswith("(at NetAdapt's latency)")]
-    best = max(at_latency, key=lambda r: r[f"test_{metric}"])
     speedup = ref["latency_ms"] / final["latency_ms"]
     lost = ref[f"test_{metric}"] - final[f"test_{metric}"]
+    if not at_latency:  # --families without a baseline: the targets against the reference alone
+        lines = [f"speedup {speedup:.2f}x, {metric} lost {lost:+.4f}; no baseline at NetAdapt's latency",
+                 f"  speedup >= 2.0: {'met' if speedup >= 2.0 else 'MISSED'}",
+                 f"  lost <= 0.01: {'met' if lost <= 0.01 else 'MISSED'}"]
+        return {"speedup": speedup, "lost": lost, "checks": {"speedup >= 2.0": speedup >= 2.0,
+                                                              "lost <= 0.01": lost <= 0.01}, "lines": lines}
+    best = max(at_latency, key=lambda r: r[f"test_{metric}"])
     margin = final[f"test_{metric}"] - best[f"test_{metric}"]
     spread = max(final[f"test_{metric}_sd"], best[f"test_{metric}_sd"])
     curves = {family: curve_at(rows, family, final["latency_ms"], metric) for family in ("uniform", "global_l2")}
@@ -235,6 +250,9 @@ def main() -> None:
     parser.add_argument("--seeds", type=int, default=3, help="seeds of the networks that decide the verdict")
     parser.add_argument("--netadapt-seeds", type=int, default=None,
                         help="seeds of NetAdapt's final network, if not --seeds")
+    parser.add_argument("--distill", type=float, default=None,
+                        help="weight of the distillation term in the common fine-tune, if not the run's "
+                             "(0: the ground truth alone)")
     parser.add_argument("--test-samples", type=int, default=1000)
     parser.add_argument("--uniform", type=float, nargs="+", default=[0.9, 0.8, 0.7, 0.6, 0.5])
     parser.add_argument("--keep", type=float, nargs="+", default=[0.9, 0.8, 0.7, 0.6, 0.5])
@@ -248,6 +266,9 @@ def main() -> None:
     parser.add_argument("--deciding-only", action="store_true",
                         help="only the reference and the networks that decide the verdict (no curves): "
                              "writes head-to-head-deciding.json")
+    parser.add_argument("--families", nargs="+", default=["netadapt", "uniform", "global_l2"],
+                        choices=["netadapt", "uniform", "global_l2"],
+                        help="with --deciding-only: which of the verdict's networks to fine-tune and report")
     parser.add_argument("--reuse-scores", default=None, metavar="JSON",
                         help="take the baselines' test scores from an earlier head-to-head JSON of the same reference, "
                              "steps and test split (rows matched by name and knob) instead of fine-tuning them "
@@ -267,6 +288,8 @@ def main() -> None:
     cfg = dataclasses.replace(cfg, data=dataclasses.replace(cfg.data, test_samples=args.test_samples))
     task = create_task(cfg)
     recipe = dataclasses.replace(cfg.netadapt.long_term, steps=args.steps)
+    if args.distill is not None:
+        recipe = dataclasses.replace(recipe, distill=args.distill)
     table = create_oracle(cfg, "lut") if cfg.resource.table else None
     metric = cfg.task.metric
     example = torch.zeros(1, 3, *cfg.input_size)
@@ -277,9 +300,10 @@ def main() -> None:
     rows, models = [], []
     todo = candidates(run_dir, cfg, reference, args)
     if args.deciding_only:
-        todo = [c for c in todo if c.family in ("reference", "reference_ft") or c.name == "NetAdapt final"
-                or c.name.endswith("(at NetAdapt's latency)")]
-    earlier = _earlier_rows(args.reuse_scores, args.steps, args.test_samples)
+        deciding = [c for c in todo if c.name == "NetAdapt final" or c.name.endswith("(at NetAdapt's latency)")]
+        todo = [c for c in todo if c.family in ("reference", "reference_ft")
+                or (c in deciding and c.family in args.families)]
+    earlier = _earlier_rows(args.reuse_scores, args.steps, args.test_samples, recipe.distill)
     for c in todo:
         scores = []
         reused = next((r for r in earlier.values() if _same_network(c, r, reference, example, cfg.netadapt)), None)
@@ -329,6 +353,7 @@ def main() -> None:
     name = "head-to-head-deciding" if args.deciding_only else "head-to-head"
     write_json_atomic(out / f"{name}.json", {
         "benchmark": "head_to_head", "run_dir": str(run_dir), "config": cfg.name, "steps": args.steps,
+        "distill": recipe.distill,
         "test_samples": args.test_samples, "metric": metric, "waited_for_quiet_s": waited,
         "date": time.strftime("%Y-%m-%d"), "deciding_only": args.deciding_only, "rows": rows, "verdict": result})
     plot(rows, metric, out / f"{name}.png")
