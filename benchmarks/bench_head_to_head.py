@@ -124,8 +124,9 @@ def fine_tuned(work: Path, c: Candidate, seed: int, cfg, task, reference, recipe
         if payload["extra"].get("steps") != recipe.steps:
             raise SystemExit(f"{path}: fine-tuned for {payload['extra'].get('steps')} steps, not {recipe.steps}; "
                              "delete it or use another --work folder")
-        if payload["extra"].get("distill", cfg.netadapt.long_term.distill) != recipe.distill:
-            raise SystemExit(f"{path}: fine-tuned with distill {payload['extra']['distill']}, not {recipe.distill}; "
+        made = payload["extra"].get("distill", cfg.netadapt.long_term.distill)
+        if made != recipe.distill:
+            raise SystemExit(f"{path}: fine-tuned with distill {made}, not {recipe.distill}; "
                              "delete it or use another --work folder")
         model.load_state_dict(payload["state_dict"])
         return model
@@ -173,6 +174,15 @@ def curve_at(rows: list[dict], family: str, latency_ms: float, metric: str) -> f
     return None
 
 
+def _check_lines(checks: dict[str, bool]) -> list[str]:
+    return [f"  {name}: {'met' if ok else 'MISSED'}" for name, ok in checks.items()]
+
+
+def is_deciding(c: Candidate) -> bool:
+    """Whether the candidate is one of the networks that decide the verdict."""
+    return c.name == "NetAdapt final" or c.name.endswith("(at NetAdapt's latency)")
+
+
 def verdict(rows: list[dict], metric: str) -> dict:
     """The issue's targets, each met or missed: speedup and metric lost against the reference, and the margin
     over the best baseline at NetAdapt's latency against twice the larger seed spread. The margin is taken two
@@ -183,23 +193,20 @@ def verdict(rows: list[dict], metric: str) -> dict:
     at_latency = [r for r in rows if r["name"].endswith("(at NetAdapt's latency)")]
     speedup = ref["latency_ms"] / final["latency_ms"]
     lost = ref[f"test_{metric}"] - final[f"test_{metric}"]
+    checks = {"speedup >= 2.0": speedup >= 2.0, "lost <= 0.01": lost <= 0.01}
     if not at_latency:  # --families without a baseline: the targets against the reference alone
-        lines = [f"speedup {speedup:.2f}x, {metric} lost {lost:+.4f}; no baseline at NetAdapt's latency",
-                 f"  speedup >= 2.0: {'met' if speedup >= 2.0 else 'MISSED'}",
-                 f"  lost <= 0.01: {'met' if lost <= 0.01 else 'MISSED'}"]
-        return {"speedup": speedup, "lost": lost, "checks": {"speedup >= 2.0": speedup >= 2.0,
-                                                              "lost <= 0.01": lost <= 0.01}, "lines": lines}
+        lines = [f"speedup {speedup:.2f}x, {metric} lost {lost:+.4f}; no baseline at NetAdapt's latency"]
+        return {"speedup": speedup, "lost": lost, "checks": checks, "lines": lines + _check_lines(checks)}
     best = max(at_latency, key=lambda r: r[f"test_{metric}"])
     margin = final[f"test_{metric}"] - best[f"test_{metric}"]
     spread = max(final[f"test_{metric}_sd"], best[f"test_{metric}_sd"])
     curves = {family: curve_at(rows, family, final["latency_ms"], metric) for family in ("uniform", "global_l2")}
     read = {f: v for f, v in curves.items() if v is not None}
     curve_margin = final[f"test_{metric}"] - max(read.values()) if read else None
-    checks = {"speedup >= 2.0": speedup >= 2.0, "lost <= 0.01": lost <= 0.01,
-              "margin >= 0.01": margin >= 0.01, "margin > 2 x spread": margin > 2 * spread}
+    checks.update({"margin >= 0.01": margin >= 0.01, "margin > 2 x spread": margin > 2 * spread})
     lines = [f"speedup {speedup:.2f}x, {metric} lost {lost:+.4f}; best baseline at NetAdapt's latency: {best['name']} "
              f"({best['latency_ms']:.2f} ms), margin {margin:+.4f}, larger seed spread {spread:.4f}"]
-    lines += [f"  {name}: {'met' if ok else 'MISSED'}" for name, ok in checks.items()]
+    lines += _check_lines(checks)
     control = next((r for r in rows if r["family"] == "reference_ft"), None)
     lost_at_equal_training = None if control is None else control[f"test_{metric}"] - final[f"test_{metric}"]
     if control is not None:
@@ -300,9 +307,8 @@ def main() -> None:
     rows, models = [], []
     todo = candidates(run_dir, cfg, reference, args)
     if args.deciding_only:
-        deciding = [c for c in todo if c.name == "NetAdapt final" or c.name.endswith("(at NetAdapt's latency)")]
         todo = [c for c in todo if c.family in ("reference", "reference_ft")
-                or (c in deciding and c.family in args.families)]
+                or (is_deciding(c) and c.family in args.families)]
     earlier = _earlier_rows(args.reuse_scores, args.steps, args.test_samples, recipe.distill)
     for c in todo:
         scores = []
