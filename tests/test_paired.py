@@ -160,6 +160,62 @@ def test_a_confirmed_table_cannot_steer_the_run_with_a_saving_the_machine_does_n
     assert len(proposals) == 2
 
 
+class TableThatFlatters:
+    """A table that prices every network 9 ms below this machine's true latency (12.9 ms for the toy): each cut
+    looks a larger share of the network than it is, so the table reaches a budget share before the machine does."""
+
+    name, unit = "lut", "ms"
+
+    def resource(self, model) -> float:
+        return NoisyMachine.true_ms(model) - 9.0
+
+
+def _flattered_run(tmp_path, name, confirm, confirmer=None, resume=False):
+    cfg = config_from_dict({
+        "input_size": [32, 32], "device": "cpu", "pretrain": {"steps": 0},
+        "resource": {"budget": 0.8, "confirm": confirm, "min_rounds": 3},
+        "netadapt": {"granularity": 4, "min_channels": 4, "initial_reduction": 0.05, "decay": 1.0,
+                     "max_iterations": 12, "top_k": 1, "short_term": {"steps": 1, "batch_size": 8, "lr": 0.01},
+                     "long_term": {"steps": 1, "batch_size": 8}}})
+    torch.manual_seed(0)
+    engine = NetAdapt(TinyEncoderDecoder(), ToyTask(), TableThatFlatters(), cfg, progress=False,
+                      example_inputs=EXAMPLE)
+    if confirm:
+        engine._confirmer = confirmer or NoisyMachine(noise=0.0, drift=0.0)  # this machine: the true latency
+    return engine.run(tmp_path / name, resume=resume)
+
+
+def test_a_confirmed_table_stops_only_when_this_machine_measures_the_budget_met(tmp_path):
+    import json
+
+    plain = _flattered_run(tmp_path, "plain", confirm=False)
+    # Unconfirmed, the run stops where the table says 0.8 of the reference (3.9 ms -> at most 3.12): the machine
+    # measures that network at more than 0.8 of the reference's 12.9 ms.
+    assert plain.summary["budget_met"] is True and "budget_check" not in plain.summary
+    assert NoisyMachine.true_ms(plain.model) / 12.9 > 0.8
+    confirmed = _flattered_run(tmp_path, "confirmed", confirm=True)
+    checks = json.loads((tmp_path / "confirmed" / "budget_checks.json").read_text())
+    # Confirmed, the table's "budget met" is measured first, refused, and the run prunes on, one check after each
+    # iteration, until the machine measures at most 0.8: the one network that stops it is its final network.
+    history = confirmed.history
+    assert checks[0]["meets"] is False and checks[0]["iteration"] >= 1
+    assert [c["meets"] for c in checks] == [False] * (len(checks) - 1) + [True]
+    assert [c["iteration"] for c in checks] == list(range(checks[0]["iteration"], len(history) + 1))
+    assert (history["resource"].iloc[checks[0]["iteration"] - 1:] <= 0.8 * 3.9).all()  # the table said met
+    assert checks[-2]["measured_share"] > 0.8 >= checks[-1]["measured_share"]
+    assert checks[-1]["measured_share"] == pytest.approx(NoisyMachine.true_ms(confirmed.model) / 12.9)
+    assert confirmed.summary["budget_met"] is True and confirmed.summary["budget_check"] == checks[-1]
+    # Resumed on a machine that would answer otherwise (it sees no saving at all), the run keeps the decisions
+    # it took: the same iterations and widths.
+    class Frozen(NoisyMachine):
+        def block_timer(self, model):
+            return lambda calls: 12.9
+
+    resumed = _flattered_run(tmp_path, "confirmed", confirm=True, confirmer=Frozen(0.0, 0.0), resume=True)
+    assert list(resumed.history["widths"]) == list(confirmed.history["widths"])
+    assert resumed.summary["budget_check"] == checks[-1]
+
+
 def test_the_mac_hint_learns_each_groups_latency_per_mac_and_only_the_cost_changes(tmp_path, monkeypatch):
     # The toy machine's latency counts output channels, not MACs, so the MAC hint starts off; scaled by what each
     # group's last cut saved per MAC, later iterations start at the answer: the same widths for fewer rounds.

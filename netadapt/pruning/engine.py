@@ -12,6 +12,7 @@ import copy
 import dataclasses
 import hashlib
 import inspect
+import json
 import math
 import time
 from dataclasses import dataclass
@@ -324,6 +325,34 @@ class NetAdapt:
         check = sampler.saving(lambda: copy.deepcopy(current), key, 1 - budget / initial)
         return initial * (1 - check.mean), check
 
+    def _confirms_budget(self) -> bool:
+        """resource.confirm with a latency table: the budget is a share of the reference's latency, so this
+        machine confirms the stop as well as each step. (A count's budget is not a latency: only its steps are
+        confirmed; a measured oracle's stop is measured already.)"""
+        return (self._confirmer is not None and self._paired is None and self.oracle.unit == "ms"
+                and not hasattr(self.oracle, "summary"))
+
+    def _check_stop(self, rd: RunDir, sampler: PairedSampler, current: nn.Module, iteration: int, initial: float,
+                    budget: float) -> dict:
+        """The table says the budget is met: does this machine measure the current network at most that share of
+        the reference's latency (paired with the reference, in this sitting)? If not, the run goes on. Each answer
+        is kept in budget_checks.json, so a resumed run takes the decisions the first one took."""
+        path = rd.file("budget_checks.json")
+        checks = json.loads(path.read_text(encoding="utf-8")) if path.is_file() else []
+        done = next((c for c in checks if c["iteration"] == iteration), None)
+        if done is not None:
+            return done
+        share = budget / initial
+        verdict = sampler.saving(lambda: copy.deepcopy(current), tuple(self._widths(current).values()), 1 - share)
+        check = {"iteration": iteration, "budget_share": share, "measured_share": 1 - verdict.mean,
+                 "bound": verdict.bound, "rounds": verdict.rounds, "resolved": verdict.resolved,
+                 "meets": bool(verdict.meets)}
+        self._log(f"budget met on the table after {iteration} iterations; measured here at "
+                  f"{check['measured_share']:.3f} of the reference against {share:.3f}: "
+                  + ("confirmed" if verdict.meets else "not yet, pruning on"))
+        write_json_atomic(path, checks + [check])
+        return check
+
     def _jobs(self, parent: nn.Module, groups: list[ChannelGroup], proposals: list[Proposal]):
         """The proposals as executor jobs, and what they share; a remote executor gets a CPU copy of the parent
         and no task object (its workers build the task from the config)."""
@@ -384,6 +413,7 @@ class NetAdapt:
                    dynamic_ncols=True)
         stop = f"netadapt.max_iterations ({self.na.max_iterations}) reached"
         checker = self._reference_checker(reference) if self._paired is not None else None
+        stop_checker, budget_check = None, None  # resource.confirm on a table: the stop measured, too
         resource = initial
         try:
             for iteration in range(len(history), self.na.max_iterations + 1):
@@ -395,6 +425,10 @@ class NetAdapt:
                     # Priced: the kept proposal's resource is the current network's.
                     resource = float(history[-1]["resource"]) if history else initial
                     within = resource <= budget
+                    if within and history and self._confirms_budget():
+                        stop_checker = stop_checker or self._sampler(reference, self._confirm_rule, self._confirmer)
+                        budget_check = self._check_stop(rd, stop_checker, current, iteration, initial, budget)
+                        within = budget_check["meets"]
                 if within:
                     stop = "budget met"
                     break
@@ -426,7 +460,7 @@ class NetAdapt:
             bar.close()
             self._close_executor()  # before the final fine-tune and latency timing, which run here
         summary = self._finish(rd, reference, current, prune_history, initial, budget, reference_test, stop,
-                               resource if checker is not None else None)
+                               resource if checker is not None else None, budget_check)
         return NetAdaptResult(model=current, widths=self._widths(current), history=pd.DataFrame(rd.history()),
                               summary=summary)
 
@@ -768,9 +802,11 @@ class NetAdapt:
         return {g.name: g.width for g in channel_groups(model, self.example.to(self.device))}
 
     def _finish(self, rd: RunDir, reference: nn.Module, current: nn.Module, prune_history: list, initial: float,
-                budget: float, reference_test: dict, stop: str, measured: float | None = None) -> dict:
+                budget: float, reference_test: dict, stop: str, measured: float | None = None,
+                budget_check: dict | None = None) -> dict:
         """The long-term fine-tune, the outputs and summary.json. `measured`: on a measured oracle, the final
-        network's latency as the last paired check against the reference estimated it (else the oracle prices it)."""
+        network's latency as the last paired check against the reference estimated it (else the oracle prices it).
+        `budget_check`: with resource.confirm on a table, the last measured check of the stop."""
         final_path = rd.file("final.pt")
         if final_path.is_file() and read_checkpoint(final_path)["extra"].get("prune_history") == prune_history:
             current.load_state_dict(read_checkpoint(final_path)["state_dict"])
@@ -807,6 +843,8 @@ class NetAdapt:
             "latency_before_ms": latency[0], "latency_after_ms": latency[1],
             "latency_measured_on": self._timer().target,
         }
+        if budget_check is not None:
+            summary["budget_check"] = budget_check
         if hasattr(self.oracle, "summary"):  # resource.targets: each before, after and against its budget
             summary["targets"] = self.oracle.summary(reference, current)
         write_json_atomic(rd.file("summary.json"), summary)

@@ -41,7 +41,7 @@ PROPOSAL_COLUMNS = {"iteration": int, "parent": str, "group": str, "width": int,
                     "status": str, "score": float, "seconds": float, "error": str}
 HISTORY_FIELDS = tuple(HISTORY_COLUMNS)
 PROPOSAL_FIELDS = tuple(PROPOSAL_COLUMNS)
-_OUTPUTS = ("final.pt", "final.onnx", "widths.json", "summary.json")
+_OUTPUTS = ("final.pt", "final.onnx", "widths.json", "summary.json", "budget_checks.json")
 _TEMP_NAME = re.compile(r"^\..+\.tmp$")
 
 
