@@ -216,6 +216,17 @@ def test_a_confirmed_table_stops_only_when_this_machine_measures_the_budget_met(
     assert resumed.summary["budget_check"] == checks[-1]
 
 
+def test_a_damaged_budget_check_file_is_refused_by_name_on_resume(tmp_path):
+    from netadapt.io import IntegrityError
+
+    _flattered_run(tmp_path, "run", confirm=True)
+    (tmp_path / "run" / "budget_checks.json").write_text('[{"iteration": 2, "mea')
+    (tmp_path / "run" / "final.pt").unlink()
+    with pytest.raises(IntegrityError, match=r"budget_checks.json: not readable .*; delete it to measure the stop "
+                                             r"again, or start over with --force$"):
+        _flattered_run(tmp_path, "run", confirm=True, resume=True)
+
+
 def test_the_mac_hint_learns_each_groups_latency_per_mac_and_only_the_cost_changes(tmp_path, monkeypatch):
     # The toy machine's latency counts output channels, not MACs, so the MAC hint starts off; scaled by what each
     # group's last cut saved per MAC, later iterations start at the answer: the same widths for fewer rounds.

@@ -26,7 +26,7 @@ from tqdm.auto import tqdm
 
 from netadapt.complexity import count_complexity
 from netadapt.errors import ConfigError, RunError
-from netadapt.io import write_json_atomic
+from netadapt.io import IntegrityError, write_json_atomic
 from netadapt.latency.paired import PairedRule, PairedSampler
 from netadapt.latency.runtimes.onnx import export_onnx_file
 from netadapt.oracles.latency import LatencyOracle
@@ -338,7 +338,11 @@ class NetAdapt:
         the reference's latency (paired with the reference, in this sitting)? If not, the run goes on. Each answer
         is kept in budget_checks.json, so a resumed run takes the decisions the first one took."""
         path = rd.file("budget_checks.json")
-        checks = json.loads(path.read_text(encoding="utf-8")) if path.is_file() else []
+        try:
+            checks = json.loads(path.read_text(encoding="utf-8")) if path.is_file() else []
+        except (ValueError, UnicodeDecodeError) as err:
+            raise IntegrityError(f"{path}: not readable ({err}); delete it to measure the stop again, or "
+                                 f"start over with --force") from None
         done = next((c for c in checks if c["iteration"] == iteration), None)
         if done is not None:
             return done
