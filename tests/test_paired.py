@@ -122,6 +122,22 @@ def test_a_noisy_drifting_machine_yields_the_noiseless_widths_with_the_paired_se
     assert list(absolute.history["widths"]) != list(clean.history["widths"])
 
 
+def _table_run(table, tmp_path, name, confirm, max_iterations, confirmer=None, resume=False):
+    """The toy pruned on `table` to 0.8 of its price, this machine (if confirming) timing the true latency."""
+    cfg = config_from_dict({
+        "input_size": [32, 32], "device": "cpu", "pretrain": {"steps": 0},
+        "resource": {"budget": 0.8, "confirm": confirm, "min_rounds": 3},
+        "netadapt": {"granularity": 4, "min_channels": 4, "initial_reduction": 0.05, "decay": 1.0,
+                     "max_iterations": max_iterations, "top_k": 1,
+                     "short_term": {"steps": 1, "batch_size": 8, "lr": 0.01},
+                     "long_term": {"steps": 1, "batch_size": 8}}})
+    torch.manual_seed(0)
+    engine = NetAdapt(TinyEncoderDecoder(), ToyTask(), table, cfg, progress=False, example_inputs=EXAMPLE)
+    if confirm:
+        engine._confirmer = confirmer or NoisyMachine(noise=0.0, drift=0.0)
+    return engine.run(tmp_path / name, resume=resume)
+
+
 class TableThatLies:
     """A priced oracle that says enc2.0 is ten times as expensive per channel as it is: its cuts look big."""
 
@@ -136,16 +152,7 @@ class TableThatLies:
 def test_a_confirmed_table_cannot_steer_the_run_with_a_saving_the_machine_does_not_see(tmp_path):
     import pandas as pd
 
-    cfg = config_from_dict({
-        "input_size": [32, 32], "device": "cpu", "pretrain": {"steps": 0},
-        "resource": {"budget": 0.8, "confirm": True, "min_rounds": 3},
-        "netadapt": {"granularity": 4, "min_channels": 4, "initial_reduction": 0.05, "decay": 1.0,
-                     "max_iterations": 1, "top_k": 1, "short_term": {"steps": 1, "batch_size": 8, "lr": 0.01},
-                     "long_term": {"steps": 1, "batch_size": 8}}})
-    torch.manual_seed(0)
-    engine = NetAdapt(TinyEncoderDecoder(), ToyTask(), TableThatLies(), cfg, progress=False, example_inputs=EXAMPLE)
-    engine._confirmer = NoisyMachine(noise=0.0, drift=0.0)  # this machine: the true latency
-    result = engine.run(tmp_path / "run")
+    result = _table_run(TableThatLies(), tmp_path, "run", confirm=True, max_iterations=1)
     proposals = pd.read_csv(tmp_path / "run" / "proposals.csv")
     # The table's enc2.0 proposal (one grid step: 4 channels, "5% of the network") saves 0.4 ms of the real 12.9:
     # the machine measures 3.1%, below the 5% step, so it is not fine-tuned; enc1's cut, which the machine
@@ -171,18 +178,8 @@ class TableThatFlatters:
 
 
 def _flattered_run(tmp_path, name, confirm, confirmer=None, resume=False):
-    cfg = config_from_dict({
-        "input_size": [32, 32], "device": "cpu", "pretrain": {"steps": 0},
-        "resource": {"budget": 0.8, "confirm": confirm, "min_rounds": 3},
-        "netadapt": {"granularity": 4, "min_channels": 4, "initial_reduction": 0.05, "decay": 1.0,
-                     "max_iterations": 12, "top_k": 1, "short_term": {"steps": 1, "batch_size": 8, "lr": 0.01},
-                     "long_term": {"steps": 1, "batch_size": 8}}})
-    torch.manual_seed(0)
-    engine = NetAdapt(TinyEncoderDecoder(), ToyTask(), TableThatFlatters(), cfg, progress=False,
-                      example_inputs=EXAMPLE)
-    if confirm:
-        engine._confirmer = confirmer or NoisyMachine(noise=0.0, drift=0.0)  # this machine: the true latency
-    return engine.run(tmp_path / name, resume=resume)
+    return _table_run(TableThatFlatters(), tmp_path, name, confirm, max_iterations=12, confirmer=confirmer,
+                      resume=resume)
 
 
 def test_a_confirmed_table_stops_only_when_this_machine_measures_the_budget_met(tmp_path):
