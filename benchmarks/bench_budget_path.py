@@ -78,7 +78,8 @@ def main() -> None:
     example = torch.zeros(1, 3, *size)
     table = create_oracle(cfg, "lut")
     widths = path_widths(run_dir, reference, example)
-    path = {i: table.resource(pruned_to_widths(reference, example, w)) for i, w in widths.items()}
+    networks = {i: pruned_to_widths(reference, example, w).eval() for i, w in widths.items()}
+    path = {i: table.resource(m) for i, m in networks.items()}
     initial = table.resource(reference)
     for i, ms in path.items():
         print(f"iteration {i:3d}: table {ms:.3f} ms, {ms / initial:.3f} of the reference")
@@ -87,7 +88,7 @@ def main() -> None:
     if missing:
         raise SystemExit(f"bench_budget_path: no iteration {missing} in {run_dir / 'history.csv'} "
                          f"(it has 0-{max(path)})")
-    models = [reference.eval()] + [pruned_to_widths(reference, example, widths[i]).eval() for i in iterations]
+    models = [reference.eval()] + [networks[i] for i in iterations]
     priced = [initial] + [path[i] for i in iterations]
     waited = wait_until_quiet(max_wait=args.max_wait)
     sittings = []

@@ -347,7 +347,7 @@ class NetAdapt:
         if done is not None:
             return done
         share = budget / initial
-        verdict = sampler.saving(lambda: copy.deepcopy(current), tuple(self._widths(current).values()), 1 - share)
+        _, verdict = self._remeasure(sampler, current, initial, budget)
         check = {"iteration": iteration, "budget_share": share, "measured_share": 1 - verdict.mean,
                  "bound": verdict.bound, "rounds": verdict.rounds, "resolved": verdict.resolved,
                  "meets": bool(verdict.meets)}
