@@ -5,7 +5,10 @@
 # What makes it fit two hours on a 2-core CPU (docs/flagship.md): each iteration screens every proposal after
 # BatchNorm re-estimation and fine-tunes the best 3 for 20 steps, distilling from the parent network. The screen
 # is corrected by what fine-tuning recovered for the same group before (screen_recovery), and one more proposal
-# per iteration goes to a group never fine-tuned yet (explore): docs/flagship.md measures why.
+# per iteration goes to a group never fine-tuned yet (explore): docs/flagship.md measures why. The table proposes
+# every step; when it says the budget is met, this machine times the network paired with the reference and the
+# run prunes on until the measured share is within it (confirm: stop). The long-term fine-tune is 6,000 steps on
+# the ground truth alone, where the pruned network recovers the reference's delta1 (docs/flagship.md).
 name: fastdepth
 seed: 0
 device: auto
@@ -32,6 +35,7 @@ resource:
   device: cpu
   threads: 2
   budget: 0.5
+  confirm: stop
 netadapt:
   granularity: 8
   min_channels: 8
@@ -52,12 +56,12 @@ netadapt:
     schedule: constant
     distill: 1.0
   long_term:
-    steps: 1500
+    steps: 6000
     batch_size: 8
     optimizer: adamw
     lr: 0.0003
     weight_decay: 0.0001
     schedule: cosine
     warmup_steps: 100
-    distill: 1.0
+    distill: 0.0
   uniform_baseline: [0.9, 0.8, 0.7, 0.6]

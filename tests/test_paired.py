@@ -126,7 +126,7 @@ def _table_run(table, tmp_path, name, confirm, max_iterations, confirmer=None, r
     """The toy pruned on `table` to 0.8 of its price, this machine (if confirming) timing the true latency."""
     cfg = config_from_dict({
         "input_size": [32, 32], "device": "cpu", "pretrain": {"steps": 0},
-        "resource": {"budget": 0.8, "confirm": confirm, "min_rounds": 3},
+        "resource": {"oracle": "lut", "table": "toy.csv", "budget": 0.8, "confirm": confirm, "min_rounds": 3},
         "netadapt": {"granularity": 4, "min_channels": 4, "initial_reduction": 0.05, "decay": 1.0,
                      "max_iterations": max_iterations, "top_k": 1,
                      "short_term": {"steps": 1, "batch_size": 8, "lr": 0.01},
@@ -211,6 +211,32 @@ def test_a_confirmed_table_stops_only_when_this_machine_measures_the_budget_met(
     resumed = _flattered_run(tmp_path, "confirmed", confirm=True, confirmer=Frozen(0.0, 0.0), resume=True)
     assert list(resumed.history["widths"]) == list(confirmed.history["widths"])
     assert resumed.summary["budget_check"] == checks[-1]
+
+
+def test_confirm_stop_measures_the_stop_and_leaves_the_tables_steps_alone(tmp_path):
+    import json
+
+    plain = _flattered_run(tmp_path, "plain", confirm=False)
+    stop_only = _flattered_run(tmp_path, "stop", confirm="stop")
+    both = _flattered_run(tmp_path, "both", confirm=True)
+    checks = json.loads((tmp_path / "stop" / "budget_checks.json").read_text())
+    # No step is measured: the iterations the table chose before its budget was met are the unconfirmed run's,
+    # with none of the confirmation columns; then the stop is refused until the machine measures at most 0.8.
+    assert not {"measured_saving", "predicted_saving", "confirmed"} & set(stop_only.history.columns)
+    assert list(stop_only.history["widths"])[:len(plain.history)] == list(plain.history["widths"])
+    assert [c["meets"] for c in checks] == [False] * (len(checks) - 1) + [True]
+    assert checks[-1]["measured_share"] <= 0.8 and stop_only.summary["budget_check"] == checks[-1]
+    assert {"measured_saving", "confirmed"} <= set(both.history.columns)
+
+
+@pytest.mark.parametrize("resource, named", [({"oracle": "macs"}, "oracle macs"),
+                                             ({"oracle": "lut", "table": "t.csv", "targets": [
+                                                 {"name": "a", "oracle": "lut", "budget": 0.5}]},
+                                              r"a run with resource.targets \(a budget per target\)")])
+def test_confirm_stop_without_a_single_latency_table_is_refused(resource, named):
+    with pytest.raises(ConfigError, match=f"^resource.confirm: stop measures a latency table's stop, and {named} has "
+                                          f"none to confirm: set it to true \\(each step measured\\) or false$"):
+        config_from_dict({"resource": {**resource, "confirm": "stop"}})
 
 
 def test_a_damaged_budget_check_file_is_refused_by_name_on_resume(tmp_path):

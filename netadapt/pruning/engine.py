@@ -183,6 +183,8 @@ class NetAdapt:
         else:
             self._confirmer = LatencyOracle(tuple(config.input_size), r.backend, r.device, r.threads, r.warmup,
                                             r.repeats) if r.confirm else None
+        # `confirm: stop` measures only the stop; true (or a measured oracle) measures each step as well.
+        self._confirms_steps = self._confirmer is not None and (self._paired is not None or r.confirm is True)
         self._confirm_rule = PairedRule(r.confidence, r.min_rounds, r.max_rounds, r.round_calls)
         self._log: Callable[[str], None] = (lambda msg: tqdm.write(msg)) if progress else (lambda msg: None)
 
@@ -326,8 +328,8 @@ class NetAdapt:
         return initial * (1 - check.mean), check
 
     def _confirms_budget(self) -> bool:
-        """resource.confirm with a latency table: the budget is a share of the reference's latency, so this
-        machine confirms the stop as well as each step. (A count's budget is not a latency: only its steps are
+        """resource.confirm (true or stop) with a latency table: the budget is a share of the reference's
+        latency, so this machine confirms the stop. (A count's budget is not a latency: only its steps are
         confirmed; a measured oracle's stop is measured already.)"""
         return (self._confirmer is not None and self._paired is None and self.oracle.unit == "ms"
                 and not hasattr(self.oracle, "summary"))
@@ -543,7 +545,7 @@ class NetAdapt:
             to_run = [p for p in to_run if p in keep]
 
         measured: dict[Proposal, tuple[float, bool]] = {}
-        if self._confirmer is not None and to_run:
+        if self._confirms_steps and to_run:
             spare = [p for p in proposals if p not in to_run and (p.group, p.width) not in done]
             if lazy:
                 measuring = time.perf_counter()

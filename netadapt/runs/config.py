@@ -118,7 +118,7 @@ class ResourceConfig:
     min_rounds: int = field(default=5, metadata={"min": 2})
     max_rounds: int = field(default=12, metadata={"min": 2})
     round_calls: int = field(default=10, metadata={"min": 1})
-    confirm: bool = False
+    confirm: bool | Literal["stop"] = False  # stop: the table's stop measured, its steps not
     targets: tuple[TargetConfig, ...] = ()
 
     def __post_init__(self):
@@ -135,6 +135,10 @@ class ResourceConfig:
             raise ConfigError("resource.confirm: the latency oracle confirms every proposal it fine-tunes already "
                               "(fresh paired rounds); confirm is for a table (oracle: lut) or a count (macs): set "
                               "it to false")
+        if self.confirm == "stop" and (self.oracle != "lut" or self.targets):
+            what = "a run with resource.targets (a budget per target)" if self.targets else f"oracle {self.oracle}"
+            raise ConfigError(f"resource.confirm: stop measures a latency table's stop, and {what} has none to "
+                              f"confirm: set it to true (each step measured) or false")
         if self.max_rounds < self.min_rounds:
             raise ConfigError(f"resource.max_rounds: {self.max_rounds} is below resource.min_rounds "
                               f"({self.min_rounds}); raise it")
