@@ -8,7 +8,8 @@ on a quiet machine:
 
 - uniform width scaling at each `--uniform` factor, and one-shot global L2 pruning at each `--keep` ratio (curves);
 - the published pruned FastDepth shape, when the run prunes that model;
-- NetAdapt's final network and its networks after the `--intermediate` iterations;
+- NetAdapt's final network and its networks after the `--intermediate` iterations (seed 0 of the final network is
+  the run's own final.pt when `--steps` and `--distill` give the run's long-term recipe);
 - the networks that decide the verdict, with `--seeds` seeds each: NetAdapt's final, and the uniform and global
   L2 networks whose table-predicted latency matches it;
 - with `--reference-control`, the unpruned reference given the same fine-tune (one seed): what the fine-tune alone
@@ -111,10 +112,19 @@ def candidates(run_dir: Path, cfg, reference, args) -> list[Candidate]:
     return out
 
 
-def fine_tuned(work: Path, c: Candidate, seed: int, cfg, task, reference, recipe) -> torch.nn.Module:
-    """The candidate after the common long-term fine-tune with `seed`, from DIR if an earlier call made it."""
+def fine_tuned(work: Path, c: Candidate, seed: int, cfg, task, reference, recipe,
+               run_dir: Path | None = None) -> torch.nn.Module:
+    """The candidate after the common long-term fine-tune with `seed`, from DIR if an earlier call made it. NetAdapt's
+    final network with seed 0 under the run's own long-term recipe is the run's final.pt: the run fine-tuned the same
+    network with the same recipe and seed."""
     model = copy.deepcopy(c.start)
     if c.family == "reference":
+        return model
+    if (c.name == "NetAdapt final" and seed == 0 and recipe == cfg.netadapt.long_term and run_dir is not None
+            and (run_dir / "final.pt").is_file()):
+        model.load_state_dict(read_checkpoint(run_dir / "final.pt")["state_dict"])
+        print(f"{c.name} s0: the run's own long-term fine-tune ({recipe.steps} steps, the same recipe and seed), "
+              f"from {run_dir / 'final.pt'}")
         return model
     # A distillation weight other than the run's gets its own file; the run's keeps the name it always had.
     tag = "" if recipe.distill == cfg.netadapt.long_term.distill else f"-distill{recipe.distill:g}"
@@ -319,7 +329,7 @@ def main() -> None:
             scores = [{k[:-6]: reused[f"test_{k}"][i] for k in keys} for i in range(len(reused[f"test_{keys[0]}"]))]
             print(f"{c.name}: test scores reused from {args.reuse_scores}")
         for seed in range(c.seeds if not scores else 0):
-            model = fine_tuned(work, c, seed, cfg, task, reference, recipe).eval()
+            model = fine_tuned(work, c, seed, cfg, task, reference, recipe, run_dir).eval()
             scores.append(task.evaluate(model, "test"))
         models.append(model)
         keys = scores[0].keys()
