@@ -97,7 +97,7 @@ def candidates(run_dir: Path, cfg, reference, args) -> list[Candidate]:
     out.append(Candidate("NetAdapt final", "netadapt", float(last), args.netadapt_seeds or args.seeds, final))
     if args.reference_control:
         out.append(Candidate("reference, same fine-tune", "reference_ft", None, 1, reference))
-    for it in args.intermediate:
+    for it in [] if args.deciding_only else args.intermediate:  # --deciding-only needs the last checkpoint alone
         if it < last:
             out.append(Candidate(f"NetAdapt iter {it}", "netadapt", float(it), 1,
                                  netadapt_network(run_dir, reference, it, example)))
