@@ -47,11 +47,11 @@ from netadapt.io import write_json_atomic  # noqa: E402
 from netadapt.oracles import create_oracle  # noqa: E402
 from netadapt.oracles.latency import LatencyOracle  # noqa: E402
 from netadapt.plugins.tasks import create_task  # noqa: E402
+from netadapt.pruning.checkpointed import checkpointed_finetune  # noqa: E402
 from netadapt.pruning.engine import restore_pruned  # noqa: E402
-from netadapt.pruning.finetune import finetune  # noqa: E402
 from netadapt.pruning.groups import channel_groups, pruned_to_widths  # noqa: E402
 from netadapt.pruning.uniform import uniformly_pruned  # noqa: E402
-from netadapt.runs.checkpoint import read_checkpoint, save_checkpoint  # noqa: E402
+from netadapt.runs.checkpoint import read_checkpoint  # noqa: E402
 from netadapt.runs.rundir import read_rows  # noqa: E402
 
 
@@ -97,7 +97,9 @@ def candidates(run_dir: Path, cfg, reference, args) -> list[Candidate]:
     out.append(Candidate("NetAdapt final", "netadapt", float(last), args.netadapt_seeds or args.seeds, final))
     if args.reference_control:
         out.append(Candidate("reference, same fine-tune", "reference_ft", None, 1, reference))
-    for it in [] if args.deciding_only else args.intermediate:  # --deciding-only needs the last checkpoint alone
+    if args.deciding_only:  # the curves' networks are not built: the last checkpoint alone is needed
+        return out
+    for it in args.intermediate:
         if it < last:
             out.append(Candidate(f"NetAdapt iter {it}", "netadapt", float(it), 1,
                                  netadapt_network(run_dir, reference, it, example)))
@@ -140,10 +142,13 @@ def fine_tuned(work: Path, c: Candidate, seed: int, cfg, task, reference, recipe
                              "delete it or use another --work folder")
         model.load_state_dict(payload["state_dict"])
         return model
-    finetune(model, task, recipe, seed=cfg.seed + 1 + 1000 * seed, progress=True, desc=f"{c.name[:24]} s{seed}",
-             teacher=reference)
-    save_checkpoint(path, model, cfg.model, extra={"candidate": c.name, "seed": seed, "steps": recipe.steps,
-                                                      "distill": recipe.distill})
+    # Its state is saved every few hundred steps beside `path`: a killed benchmark continues the fine-tune.
+    started = checkpointed_finetune(model, task, recipe, path, cfg.model, seed=cfg.seed + 1 + 1000 * seed,
+                                    extra={"candidate": c.name, "seed": seed, "steps": recipe.steps,
+                                           "distill": recipe.distill},
+                                    progress=True, desc=f"{c.name[:24]} s{seed}", teacher=reference)
+    if started:
+        print(f"{c.name} s{seed}: continued from step {started}")
     return model
 
 
@@ -295,7 +300,9 @@ def main() -> None:
                              "recorded widths, time them again in --sittings interleaved sittings, keep their scores, "
                              "and give the verdict on the median latency over sittings (writes NAME-retimed.json)")
     parser.add_argument("--sittings", type=int, default=5, help="with --retime: how many timing sittings")
-    parser.add_argument("--work", default="runs/head-to-head", help="folder for the fine-tuned networks (resume)")
+    parser.add_argument("--work", default="runs/head-to-head",
+                        help="folder for the fine-tuned networks: a second call reads the finished ones back and "
+                             "continues an unfinished one from its state, saved every 500 steps")
     parser.add_argument("--out", default="benchmarks/results/head-to-head", help="folder for the JSON and figure")
     args = parser.parse_args()
     run_dir, work, out = Path(args.run_dir), Path(args.work), Path(args.out)

@@ -1,6 +1,7 @@
 """The NetAdapt loop: schedule, width search, selection, budgets, failures, resume, the run directory."""
 
 import dataclasses
+import functools
 import json
 import math
 
@@ -364,3 +365,33 @@ def test_excluded_layers_are_never_pruned(tmp_path):
     result = engine(toy_config(max_iterations=3, exclude=["enc2*"])).run(tmp_path / "run")
     assert len(result.history) > 0 and set(result.history["group"]) == {"enc1.0+dec1.0"}
     assert result.widths["enc2.0"] == 64
+
+
+def test_a_run_killed_in_its_long_term_finetune_continues_it_on_resume(tmp_path, monkeypatch):
+    import netadapt.pruning.checkpointed as checkpointed
+
+    cfg = toy_config(max_iterations=2, long_term={"steps": 5, "batch_size": 8})
+    monkeypatch.setattr(netadapt.pruning.engine, "checkpointed_finetune",
+                        functools.partial(checkpointed.checkpointed_finetune, every=2))  # stages end at 2 and 4
+    clean = engine(cfg).run(tmp_path / "clean")
+    real, stops = checkpointed.finetune, []
+
+    def dying(*args, **kwargs):
+        stops.append(kwargs["stop_at"])
+        if kwargs["stop_at"] == 5:  # after the state at step 4 was saved
+            raise Kill()
+        return real(*args, **kwargs)
+
+    with monkeypatch.context() as patch:
+        patch.setattr(checkpointed, "finetune", dying)
+        with pytest.raises(Kill):
+            engine(cfg).run(tmp_path / "killed")
+    state = tmp_path / "killed" / "checkpoints" / checkpointed.LONG_TERM_STATE
+    assert stops == [2, 4, 5] and state.is_file() and not (tmp_path / "killed" / "final.pt").exists()
+    with monkeypatch.context() as patch:
+        patch.setattr(checkpointed, "finetune", lambda *a, **k: stops.append(k["stop_at"]) or real(*a, **k))
+        resumed = engine(cfg).run(tmp_path / "killed", resume=True)
+    assert stops == [2, 4, 5, 5]  # the resumed run trained the last stage only
+    assert not state.exists()
+    assert resumed.widths == clean.widths
+    assert resumed.summary["test_after"] == clean.summary["test_after"]

@@ -571,6 +571,7 @@ def hooked_finetune(*args, **kwargs):
 
 
 netadapt.pruning.engine.finetune = hooked_finetune
+netadapt.pruning.checkpointed.finetune = hooked_finetune  # the long-term fine-tune's stages
 from netadapt.app.cli import main  # noqa: E402
 
 event("start")

@@ -12,7 +12,9 @@ import torch
 from netadapt import create_model
 from netadapt.app.cli import main
 from netadapt.errors import ConfigError
+from netadapt.pruning.checkpointed import checkpointed_finetune, state_path_for
 from netadapt.pruning.finetune import TrainingDiverged, finetune, lr_factor
+from netadapt.runs.checkpoint import read_checkpoint
 from netadapt.runs.config import TrainConfig, config_from_dict
 from netadapt.tasks import create_task
 
@@ -260,3 +262,62 @@ def test_the_batches_are_those_a_seeded_shuffling_dataloader_gives_and_resume_mi
     assert [next(batches)[0].tolist() for _ in range(10)] == expected
     resumed = _batches(data, 4, seed, 0, start_step=7)
     assert [next(resumed)[0].tolist() for _ in range(3)] == expected[7:]
+
+
+def _killed_in_stage(monkeypatch, stage: int, calls: list):
+    """`finetune` as the checkpointed fine-tune calls it, dying at the start of its `stage`-th stage."""
+    import netadapt.pruning.checkpointed as checkpointed
+
+    real = checkpointed.finetune
+
+    def dying(*args, **kwargs):
+        calls.append(kwargs["stop_at"])
+        if len(calls) == stage:
+            raise KeyboardInterrupt
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(checkpointed, "finetune", dying)
+
+
+def test_a_checkpointed_finetune_killed_between_stages_continues_to_the_uninterrupted_weights(tmp_path, monkeypatch):
+    cfg = small_cfg(data={"train_samples": 10, "val_samples": 2, "test_samples": 2})
+    train = TrainConfig(steps=7, batch_size=4, schedule="cosine")
+    task = create_task(cfg)
+    torch.manual_seed(1)
+    whole = create_model(cfg)
+    finetune(whole, task, train, seed=3, progress=False)
+    torch.manual_seed(1)
+    killed = create_model(cfg)
+    out = tmp_path / "net.pt"
+    calls = []
+    with monkeypatch.context() as patch:
+        _killed_in_stage(patch, 3, calls)
+        with pytest.raises(KeyboardInterrupt):
+            checkpointed_finetune(killed, task, train, out, cfg.model, seed=3, extra={"name": "a"}, every=3,
+                                  progress=False)
+    assert calls == [3, 6, 7]  # stages end at steps 3 and 6; the kill came at the start of the last one
+    assert not out.exists() and state_path_for(out) == tmp_path / "net.state.pt"
+    assert read_checkpoint(state_path_for(out))["extra"]["train_state"]["step"] == 6
+    torch.manual_seed(5)
+    restarted = create_model(cfg)  # a new process: other initial weights, all of them restored from the state
+    assert checkpointed_finetune(restarted, task, train, out, cfg.model, seed=3, extra={"name": "a"}, every=3,
+                                 progress=False) == 6
+    assert not state_path_for(out).exists()
+    assert read_checkpoint(out)["extra"] == {"name": "a"}
+    for a, b in zip(whole.state_dict().values(), restarted.state_dict().values()):
+        assert torch.allclose(a, b, atol=1e-6)
+
+
+def test_a_checkpointed_finetune_refuses_the_state_of_another_seed(tmp_path, monkeypatch):
+    cfg = small_cfg(data={"train_samples": 10, "val_samples": 2, "test_samples": 2})
+    train = TrainConfig(steps=4, batch_size=4)
+    task = create_task(cfg)
+    out = tmp_path / "net.pt"
+    with monkeypatch.context() as patch:
+        _killed_in_stage(patch, 2, [])
+        with pytest.raises(KeyboardInterrupt):
+            checkpointed_finetune(create_model(cfg), task, train, out, cfg.model, seed=3, every=2, progress=False)
+    with pytest.raises(ConfigError) as err:
+        checkpointed_finetune(create_model(cfg), task, train, out, cfg.model, seed=4, every=2, progress=False)
+    assert str(err.value) == (f"{tmp_path / 'net.state.pt'}: an unfinished fine-tune of another network, recipe or "
+                              f"seed; delete it to start this one afresh")

@@ -33,6 +33,7 @@ from netadapt.oracles.latency import LatencyOracle
 from netadapt.oracles.macs import MacsOracle
 from netadapt.plugins.executors import create_executor
 from netadapt.plugins.oracles import oracle_target
+from netadapt.pruning.checkpointed import LONG_TERM_STATE, checkpointed_finetune
 from netadapt.pruning.finetune import finetune, resolve_device
 from netadapt.pruning.groups import ChannelGroup, channel_groups, keep_indices, prune_group, pruned_copy
 from netadapt.pruning.proposal import (
@@ -819,10 +820,14 @@ class NetAdapt:
         else:
             if self.na.long_term.steps > 0:
                 self._log(f"long-term fine-tune ({self.na.long_term.steps} steps)")
-                finetune(current, self.task, self.na.long_term, device=self.device, seed=self.cfg.seed + 1,
-                         workers=self.cfg.data.workers, progress=self.progress, desc="long-term", teacher=reference)
-            save_checkpoint(final_path, current, self.cfg.model,
-                            extra={"prune_history": prune_history, "input_size": list(self.cfg.input_size)})
+            # Its state goes to checkpoints/ every CHECKPOINT_EVERY steps: a resumed run continues it from there.
+            started = checkpointed_finetune(
+                current, self.task, self.na.long_term, final_path, self.cfg.model, seed=self.cfg.seed + 1,
+                extra={"prune_history": prune_history, "input_size": list(self.cfg.input_size)},
+                state_path=rd.checkpoints / LONG_TERM_STATE, device=self.device, workers=self.cfg.data.workers,
+                progress=self.progress, desc="long-term", teacher=reference)
+            if started:
+                self._log(f"long-term fine-tune continued from step {started}")
         final_test = self.task.evaluate(current, "test", device=self.device)
         export_onnx_file(current.cpu(), tuple(self.cfg.input_size), rd.file("final.onnx"))
         current.to(self.device)
