@@ -153,30 +153,62 @@ def fine_tuned(work: Path, c: Candidate, seed: int, cfg, task, reference, recipe
 
 
 def _same_network(c: Candidate, row: dict, reference, example, na) -> bool:
-    """Whether an earlier row's baseline network (rebuilt from its knob) has the candidate's widths."""
-    if row["family"] != c.family or c.family not in ("uniform", "global_l2") or row["knob"] is None:
+    """Whether an earlier row's network has the candidate's widths: a baseline rebuilt from its knob, NetAdapt's
+    and the reference's by their recorded widths (the caller has checked that the row is of this run)."""
+    if row["family"] != c.family or row["name"] != c.name and c.family not in ("uniform", "global_l2"):
+        return False
+    widths = [g.width for g in channel_groups(c.start, example)]
+    if c.family in ("netadapt", "reference_ft"):
+        return widths == list(row["widths"].values())
+    if c.family not in ("uniform", "global_l2") or row["knob"] is None:
         return False
     if c.family == "uniform":
         other = uniformly_pruned(reference, example, row["knob"], na.granularity, na.min_channels)
     else:
-        widths = global_l2_widths(reference, example, row["knob"], na.granularity, na.min_channels)
-        other = pruned_to_widths(reference, example, widths)
-    widths = [g.width for g in channel_groups(c.start, example)]
+        other = pruned_to_widths(reference, example,
+                                 global_l2_widths(reference, example, row["knob"], na.granularity, na.min_channels))
     return widths == [g.width for g in channel_groups(other, example)]
 
 
-def _earlier_rows(path: str | None, steps: int, test_samples: int, distill: float) -> dict:
-    """{(name, knob): row} of an earlier head-to-head JSON made with the same steps, distillation and test split
-    (JSONs from before the distillation was recorded used the run's own, which `distill` is unless overridden)."""
-    if path is None:
-        return {}
-    data = json.loads(Path(path).read_text())
-    if data.get("distill", distill) != distill:
-        raise SystemExit(f"--reuse-scores {path}: fine-tuned with distill {data['distill']}, not {distill}")
-    if data["steps"] != steps or data["test_samples"] != test_samples:
-        raise SystemExit(f"--reuse-scores {path}: made with {data['steps']} steps and {data['test_samples']} test "
-                         f"scenes, not {steps} and {test_samples}")
-    return {(r["name"], None if r["knob"] is None else round(r["knob"], 6)): r for r in data["rows"]}
+def _earlier_rows(paths: list[str], steps: int, test_samples: int, distill: float) -> list[tuple[str, dict, dict]]:
+    """(path, json, row) for every row of earlier head-to-head JSONs made with the same steps, distillation and test
+    split (JSONs from before the distillation was recorded used the run's own, which `distill` is unless
+    overridden)."""
+    out = []
+    for path in paths:
+        data = json.loads(Path(path).read_text())
+        if data.get("distill", distill) != distill:
+            raise SystemExit(f"--reuse-scores {path}: fine-tuned with distill {data['distill']}, not {distill}")
+        if data["steps"] != steps or data["test_samples"] != test_samples:
+            raise SystemExit(f"--reuse-scores {path}: made with {data['steps']} steps and {data['test_samples']} "
+                             f"test scenes, not {steps} and {test_samples}")
+        out += [(path, data, row) for row in data["rows"]]
+    return out
+
+
+def _check_same_reference(earlier: list[tuple[str, dict, dict]], reference_row: dict, metric: str) -> None:
+    """Refuses an earlier JSON whose reference scores otherwise than this one: its networks came from another."""
+    for path, _, row in earlier:
+        if row["family"] == "reference" and abs(row[f"test_{metric}"] - reference_row[f"test_{metric}"]) > 1e-6:
+            raise SystemExit(f"--reuse-scores {path}: its reference scores test {metric} {row[f'test_{metric}']:.6f}, "
+                             f"this one {reference_row[f'test_{metric}']:.6f}: another reference; leave it out")
+
+
+def _reusable(c: Candidate, earlier: list[tuple[str, dict, dict]], run_dir: Path, reference, example,
+              na) -> tuple[str | None, list[dict]]:
+    """The earlier JSON with the most seeds of this very network, and those seeds' test scores. NetAdapt's networks
+    are reused only from JSONs of the same run (their weights start from its checkpoints)."""
+    best: tuple[str | None, list[dict]] = (None, [])
+    for path, data, row in earlier:
+        if c.family == "netadapt" and Path(data["run_dir"]).resolve() != run_dir.resolve():
+            continue
+        if c.family == "reference" or not _same_network(c, row, reference, example, na):
+            continue
+        keys = [k[5:-6] for k in row if k.startswith("test_") and k.endswith("_seeds")]
+        scores = [{k: row[f"test_{k}_seeds"][i] for k in keys} for i in range(len(row[f"test_{keys[0]}_seeds"]))]
+        if len(scores) > len(best[1]):
+            best = (path, scores)
+    return best
 
 
 def curve_at(rows: list[dict], family: str, latency_ms: float, metric: str) -> float | None:
@@ -204,6 +236,8 @@ def verdict(rows: list[dict], metric: str) -> dict:
     ways: against the baseline networks brought to NetAdapt's table-predicted latency (they measure a little
     faster or slower), and against each baseline curve read at NetAdapt's measured latency."""
     by_name = {r["name"]: r for r in rows}
+    if "NetAdapt final" not in by_name:  # --families without netadapt: the scores alone, for a later call to join
+        return {"checks": {}, "lines": ["no verdict: NetAdapt's final network is not among these networks"]}
     ref, final = by_name["reference"], by_name["NetAdapt final"]
     at_latency = [r for r in rows if r["name"].endswith("(at NetAdapt's latency)")]
     speedup = ref["latency_ms"] / final["latency_ms"]
@@ -291,10 +325,11 @@ def main() -> None:
     parser.add_argument("--families", nargs="+", default=["netadapt", "uniform", "global_l2"],
                         choices=["netadapt", "uniform", "global_l2"],
                         help="with --deciding-only: which of the verdict's networks to fine-tune and report")
-    parser.add_argument("--reuse-scores", default=None, metavar="JSON",
-                        help="take the baselines' test scores from an earlier head-to-head JSON of the same reference, "
-                             "steps and test split (rows matched by name and knob) instead of fine-tuning them "
-                             "again; they are still rebuilt, and timed in this sitting")
+    parser.add_argument("--reuse-scores", nargs="+", default=None, metavar="JSON",
+                        help="take test scores from earlier head-to-head JSONs of the same reference, steps and test "
+                             "split instead of fine-tuning again: per network (matched by its widths; NetAdapt's "
+                             "only from the same run) the JSON with the most seeds, all of them kept, and only the seeds "
+                             "it lacks of the asked number fine-tuned; every network is still rebuilt, and timed in this sitting")
     parser.add_argument("--retime", default=None, metavar="JSON",
                         help="fine-tune nothing: rebuild the networks of an earlier head-to-head JSON from their "
                              "recorded widths, time them again in --sittings interleaved sittings, keep their scores, "
@@ -326,23 +361,22 @@ def main() -> None:
     if args.deciding_only:
         todo = [c for c in todo if c.family in ("reference", "reference_ft")
                 or (is_deciding(c) and c.family in args.families)]
-    earlier = _earlier_rows(args.reuse_scores, args.steps, args.test_samples, recipe.distill)
+    earlier = _earlier_rows(args.reuse_scores or [], args.steps, args.test_samples, recipe.distill)
     for c in todo:
-        scores = []
-        reused = next((r for r in earlier.values() if _same_network(c, r, reference, example, cfg.netadapt)), None)
-        if reused is not None and c.family in ("uniform", "global_l2", "published"):
-            model = copy.deepcopy(c.start).eval()  # the same network, for timing; its scores from the earlier run
-            keys = [k[5:] for k in reused if k.startswith("test_") and k.endswith("_seeds")]
-            scores = [{k[:-6]: reused[f"test_{k}"][i] for k in keys} for i in range(len(reused[f"test_{keys[0]}"]))]
-            print(f"{c.name}: test scores reused from {args.reuse_scores}")
-        for seed in range(c.seeds if not scores else 0):
+        reused_from, scores = _reusable(c, earlier, run_dir, reference, example, cfg.netadapt)
+        n_reused = len(scores)
+        model = copy.deepcopy(c.start).eval()  # the same network, for timing, when every seed's score is reused
+        if scores:
+            print(f"{c.name}: {len(scores)} seeds' test scores reused from {reused_from}")
+        for seed in range(len(scores), c.seeds):
             model = fine_tuned(work, c, seed, cfg, task, reference, recipe, run_dir).eval()
             scores.append(task.evaluate(model, "test"))
+        if c.family == "reference":
+            _check_same_reference(earlier, {f"test_{k}": v for k, v in scores[0].items()}, metric)
         models.append(model)
         keys = scores[0].keys()
         row = {"name": c.name, "family": c.family, "knob": c.knob, "seeds": len(scores),
-               "scores_reused_from": args.reuse_scores if reused is not None and not c.family == "netadapt"
-               and c.family != "reference" else None,
+               "scores_reused_from": reused_from, "seeds_reused": n_reused,
                "predicted_ms": table.resource(model) if table is not None else None,
                "widths": {g.name: g.width for g in channel_groups(model, example)}}
         for k in keys:
