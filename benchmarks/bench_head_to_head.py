@@ -328,8 +328,8 @@ def main() -> None:
     parser.add_argument("--reuse-scores", nargs="+", default=None, metavar="JSON",
                         help="take test scores from earlier head-to-head JSONs of the same reference, steps and test "
                              "split instead of fine-tuning again: per network (matched by its widths; NetAdapt's "
-                             "only from the same run) the JSON with the most seeds, all of them kept, and only the seeds "
-                             "it lacks of the asked number fine-tuned; every network is still rebuilt, and timed in this sitting")
+                             "only from the same run) the JSON with the most seeds, all of them kept; only the "
+                             "seeds short of --seeds are fine-tuned; every network is still rebuilt and timed")
     parser.add_argument("--retime", default=None, metavar="JSON",
                         help="fine-tune nothing: rebuild the networks of an earlier head-to-head JSON from their "
                              "recorded widths, time them again in --sittings interleaved sittings, keep their scores, "
