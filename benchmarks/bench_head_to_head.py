@@ -152,12 +152,11 @@ def fine_tuned(work: Path, c: Candidate, seed: int, cfg, task, reference, recipe
     return model
 
 
-def _same_network(c: Candidate, row: dict, reference, example, na) -> bool:
-    """Whether an earlier row's network has the candidate's widths: a baseline rebuilt from its knob, NetAdapt's
+def _same_network(c: Candidate, widths: list[int], row: dict, reference, example, na) -> bool:
+    """Whether an earlier row's network has the candidate's `widths`: a baseline rebuilt from its knob, NetAdapt's
     and the reference's by their recorded widths (the caller has checked that the row is of this run)."""
     if row["family"] != c.family or row["name"] != c.name and c.family not in ("uniform", "global_l2"):
         return False
-    widths = [g.width for g in channel_groups(c.start, example)]
     if c.family in ("netadapt", "reference_ft"):
         return widths == list(row["widths"].values())
     if c.family not in ("uniform", "global_l2") or row["knob"] is None:
@@ -199,10 +198,13 @@ def _reusable(c: Candidate, earlier: list[tuple[str, dict, dict]], run_dir: Path
     """The earlier JSON with the most seeds of this very network, and those seeds' test scores. NetAdapt's networks
     are reused only from JSONs of the same run (their weights start from its checkpoints)."""
     best: tuple[str | None, list[dict]] = (None, [])
+    if c.family == "reference":  # scored afresh: the check that every JSON is of this reference
+        return best
+    widths = [g.width for g in channel_groups(c.start, example)]
     for path, data, row in earlier:
         if c.family == "netadapt" and Path(data["run_dir"]).resolve() != run_dir.resolve():
             continue
-        if c.family == "reference" or not _same_network(c, row, reference, example, na):
+        if not _same_network(c, widths, row, reference, example, na):
             continue
         keys = [k[5:-6] for k in row if k.startswith("test_") and k.endswith("_seeds")]
         scores = [{k: row[f"test_{k}_seeds"][i] for k in keys} for i in range(len(row[f"test_{keys[0]}_seeds"]))]

@@ -149,21 +149,32 @@ def test_unknown_task_metric(write_yaml, capsys):
         capsys.readouterr().err)
 
 
-def test_a_finetune_stopped_and_resumed_equals_the_uninterrupted_one():
+def _uninterrupted(steps: int):
+    """A small depth config, its task, a cosine recipe of `steps` (2 batches an epoch) and the network it gives
+    fine-tuned in one go from seed-1 weights, seed 3: what an interrupted fine-tune must end at."""
     cfg = small_cfg(data={"train_samples": 10, "val_samples": 2, "test_samples": 2})
-    train = TrainConfig(steps=8, batch_size=4, schedule="cosine")  # 2 batches an epoch: the stop falls mid-epoch
+    train = TrainConfig(steps=steps, batch_size=4, schedule="cosine")
     task = create_task(cfg)
     torch.manual_seed(1)
     whole = create_model(cfg)
     finetune(whole, task, train, seed=3, progress=False)
+    return cfg, train, task, whole
+
+
+def _assert_same_weights(a_model, b_model) -> None:
+    for a, b in zip(a_model.state_dict().values(), b_model.state_dict().values()):
+        assert torch.allclose(a, b, atol=1e-6)
+
+
+def test_a_finetune_stopped_and_resumed_equals_the_uninterrupted_one():
+    cfg, train, task, whole = _uninterrupted(8)  # the stop at 5 falls mid-epoch
     torch.manual_seed(1)
     parts = create_model(cfg)
     first = finetune(parts, task, train, seed=3, progress=False, stop_at=5)
     assert first.steps == 5 and first.state.step == 5
     second = finetune(parts, task, train, seed=3, progress=False, resume=first.state)
     assert second.steps == 3 and second.state.step == 8
-    for a, b in zip(whole.state_dict().values(), parts.state_dict().values()):
-        assert torch.allclose(a, b, atol=1e-6)
+    _assert_same_weights(whole, parts)
 
 
 def test_train_writes_a_learning_curve_and_resumes_after_a_kill(write_yaml, tmp_path, capsys, monkeypatch):
@@ -280,12 +291,7 @@ def _killed_in_stage(monkeypatch, stage: int, calls: list):
 
 
 def test_a_checkpointed_finetune_killed_between_stages_continues_to_the_uninterrupted_weights(tmp_path, monkeypatch):
-    cfg = small_cfg(data={"train_samples": 10, "val_samples": 2, "test_samples": 2})
-    train = TrainConfig(steps=7, batch_size=4, schedule="cosine")
-    task = create_task(cfg)
-    torch.manual_seed(1)
-    whole = create_model(cfg)
-    finetune(whole, task, train, seed=3, progress=False)
+    cfg, train, task, whole = _uninterrupted(7)
     torch.manual_seed(1)
     killed = create_model(cfg)
     out = tmp_path / "net.pt"
@@ -304,8 +310,7 @@ def test_a_checkpointed_finetune_killed_between_stages_continues_to_the_uninterr
                                  progress=False) == 6
     assert not state_path_for(out).exists()
     assert read_checkpoint(out)["extra"] == {"name": "a"}
-    for a, b in zip(whole.state_dict().values(), restarted.state_dict().values()):
-        assert torch.allclose(a, b, atol=1e-6)
+    _assert_same_weights(whole, restarted)
 
 
 def test_a_checkpointed_finetune_refuses_the_state_of_another_seed(tmp_path, monkeypatch):
