@@ -43,6 +43,7 @@ from netadapt.pruning.proposal import (
     ProposalOutcome,
     check_config_task,
     evaluate_proposal,
+    proposal_seed,
 )
 from netadapt.pruning.schedule import ReductionSchedule
 from netadapt.pruning.search import search_width, search_width_paired
@@ -240,7 +241,7 @@ class NetAdapt:
 
     # ----- proposals --------------------------------------------------------------------------------------------
     def _seed(self, iteration: int, group_index: int) -> int:
-        return (self.cfg.seed * 1_000_003 + iteration * 1_009 + group_index) % (2**31)
+        return proposal_seed(self.cfg.seed, iteration, group_index)
 
     def _pricer(self, model: nn.Module) -> Callable[[nn.Module], float] | None:
         """The oracle's fast price for `model` and its pruned copies, where it has one (a lut oracle's template).

@@ -21,8 +21,8 @@ from netadapt.pruning.finetune import finetune, resolve_device
 from netadapt.pruning.groups import ChannelGroup, pruned_copy
 from netadapt.runs.config import RunConfig, dump_config
 
-__all__ = ["Proposal", "ProposalJob", "IterationContext", "ProposalOutcome", "evaluate_proposal", "config_task",
-           "check_config_task"]
+__all__ = ["Proposal", "ProposalJob", "IterationContext", "ProposalOutcome", "proposal_seed", "evaluate_proposal",
+           "config_task", "check_config_task"]
 
 
 @dataclass(frozen=True)
@@ -62,6 +62,11 @@ class ProposalOutcome:
     metrics: dict[str, float]
     model: nn.Module = field(repr=False)
     seconds: float
+
+
+def proposal_seed(run_seed: int, iteration: int, group_index: int) -> int:
+    """The seed of the short-term fine-tune of `iteration`'s proposal for the group at `group_index`."""
+    return (run_seed * 1_000_003 + iteration * 1_009 + group_index) % (2**31)
 
 
 def evaluate_proposal(job: ProposalJob, context: IterationContext) -> ProposalOutcome:
