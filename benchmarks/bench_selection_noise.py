@@ -40,7 +40,7 @@ def parent_network(checkpoints: Path, reference, iteration: int, example):
     path = checkpoints / f"iter-{iteration - 1:04d}.pt"
     payload = read_checkpoint(path)
     model = restore_pruned(reference, payload["extra"]["prune_history"], example)
-    model.load_state_dict({k: v.float() for k, v in payload["state_dict"].items()})
+    model.load_state_dict(payload["state_dict"])  # a float16 copy is cast to the model's float32
     return model.eval()
 
 

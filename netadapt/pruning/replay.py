@@ -31,7 +31,6 @@ class ReplayedIteration:
     iteration: int
     group: str
     width: int
-    kept: list[int] = field(repr=False)
     model: nn.Module = field(repr=False)
     metrics: dict[str, float] = field(repr=False)
     recorded: float
@@ -72,7 +71,7 @@ def replay_iterations(reference: nn.Module, cfg: RunConfig, task: Any, history: 
         proposal = Proposal(iteration, name, index, width, float(row["resource"]))
         job = ProposalJob(proposal, groups[index], proposal_seed(cfg.seed, iteration, index))
         outcome = evaluate_proposal(job, IterationContext(parent=current, config=cfg, task=task))
-        step = ReplayedIteration(iteration, name, width, kept, outcome.model.eval(), outcome.metrics,
+        step = ReplayedIteration(iteration, name, width, outcome.model.eval(), outcome.metrics,
                                  float(row[f"val_{metric}"]))
         if step.gap(metric) > tolerance:
             raise RunError(f"iteration {iteration}: the replayed network scores val {metric} "
