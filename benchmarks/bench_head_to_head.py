@@ -18,7 +18,9 @@ on a quiet machine:
 Every fine-tuned network is written to WORK/NAME-stepsN-seedS.pt (`--work`) as it finishes, the networks that
 decide the verdict first, so a killed benchmark resumes where it stopped; timing happens once all are there.
 Writes a JSON of every row and one figure (test metric against measured latency, the seeds' spread as error
-bars). `--deciding-only` reports the reference and the verdict's networks alone, from what is there.
+bars). `--deciding-only` reports the reference and the verdict's networks alone, from what is there; `--families`
+picks which networks get fine-tuned (of the verdict's, or of the curves' beside the verdict's), so that the curves
+can be built a few networks per call and joined later with `--reuse-scores`.
 
     python benchmarks/bench_head_to_head.py runs/fastdepth --steps 1000 --work runs/head-to-head \
         --out benchmarks/results/head-to-head
@@ -312,8 +314,10 @@ def main() -> None:
                         help="weight of the distillation term in the common fine-tune, if not the run's "
                              "(0: the ground truth alone)")
     parser.add_argument("--test-samples", type=int, default=1000)
-    parser.add_argument("--uniform", type=float, nargs="+", default=[0.9, 0.8, 0.7, 0.6, 0.5])
-    parser.add_argument("--keep", type=float, nargs="+", default=[0.9, 0.8, 0.7, 0.6, 0.5])
+    parser.add_argument("--uniform", type=float, nargs="*", default=[0.9, 0.8, 0.7, 0.6, 0.5],
+                        help="width factors of the uniform curve (none: no curve)")
+    parser.add_argument("--keep", type=float, nargs="*", default=[0.9, 0.8, 0.7, 0.6, 0.5],
+                        help="keep ratios of the global L2 curve (none: no curve)")
     parser.add_argument("--intermediate", type=int, nargs="*", default=[9, 19, 29])
     parser.add_argument("--repeats", type=int, default=100, help="timed ONNX Runtime calls per model and round")
     parser.add_argument("--rounds", type=int, default=5)
@@ -324,9 +328,11 @@ def main() -> None:
     parser.add_argument("--deciding-only", action="store_true",
                         help="only the reference and the networks that decide the verdict (no curves): "
                              "writes head-to-head-deciding.json")
-    parser.add_argument("--families", nargs="+", default=["netadapt", "uniform", "global_l2"],
-                        choices=["netadapt", "uniform", "global_l2"],
-                        help="with --deciding-only: which of the verdict's networks to fine-tune and report")
+    parser.add_argument("--families", nargs="+", default=["netadapt", "uniform", "global_l2", "published"],
+                        choices=["netadapt", "uniform", "global_l2", "published"],
+                        help="which networks to fine-tune and report: with --deciding-only, of the verdict's; "
+                             "else of the curves' (netadapt: the intermediate iterations; the verdict's networks "
+                             "are always in)")
     parser.add_argument("--reuse-scores", nargs="+", default=None, metavar="JSON",
                         help="take test scores from earlier head-to-head JSONs of the same reference, steps and test "
                              "split instead of fine-tuning again: per network (matched by its widths; NetAdapt's "
@@ -363,6 +369,9 @@ def main() -> None:
     if args.deciding_only:
         todo = [c for c in todo if c.family in ("reference", "reference_ft")
                 or (is_deciding(c) and c.family in args.families)]
+    else:
+        todo = [c for c in todo if c.family in ("reference", "reference_ft") or is_deciding(c)
+                or c.family in args.families]
     earlier = _earlier_rows(args.reuse_scores or [], args.steps, args.test_samples, recipe.distill)
     for c in todo:
         reused_from, scores = _reusable(c, earlier, run_dir, reference, example, cfg.netadapt)

@@ -148,7 +148,10 @@ SCREENED_DISTILLED = {"top_k": 1, "bn_batches": 2,
                       "long_term": {"steps": 2, "batch_size": 8, "optimizer": "adamw", "lr": 0.001, "distill": 1.0}}
 
 
-@pytest.mark.parametrize("settings, kill_at", [({}, 4), (SCREENED_DISTILLED, 2)], ids=["plain", "screened+distilled"])
+# Refined: each iteration runs 2 short-term and 2 refining fine-tunes; the 7th call is iteration 1's first refining.
+@pytest.mark.parametrize("settings, kill_at",
+                         [({}, 4), (SCREENED_DISTILLED, 2), ({"refine": {"top": 2, "steps": 4}}, 7)],
+                         ids=["plain", "screened+distilled", "refined"])
 def test_resume_after_a_kill_reaches_the_same_widths(tmp_path, monkeypatch, settings, kill_at):
     cfg = toy_config(max_iterations=3, **settings)
     clean = engine(cfg).run(tmp_path / "clean")
@@ -339,6 +342,46 @@ def test_explore_fine_tunes_a_group_the_screen_would_drop(tmp_path):
     proposals = pd.read_csv(tmp_path / "run" / "proposals.csv")
     assert list(proposals["status"]) == ["done", "done"]
     assert proposals["screen_score"].notna().all()  # both were screened first
+
+
+def test_refine_keeps_the_best_after_the_longer_fine_tune_not_the_short_term_best(tmp_path, monkeypatch):
+    # Short-term, enc2.0's cut scores best; after the longer refining fine-tune, the skip-connected group's does.
+    # The run must keep the latter every iteration, record both stages, and say how long the kept one trained.
+    from netadapt.pruning.proposal import ProposalOutcome
+
+    original = netadapt.pruning.engine.evaluate_proposal
+    seen = []
+
+    def scored(job, context):
+        outcome = original(job, context)
+        seen.append((job.proposal.iteration, job.proposal.group, job.steps))
+        skip = job.proposal.group.startswith("enc1.0")
+        value = (0.9 if skip else 0.5) if job.steps == 4 else (0.6 if skip else 0.7)
+        return ProposalOutcome({"score": value, "mae": 1 - value}, outcome.model, outcome.seconds)
+
+    monkeypatch.setattr(netadapt.pruning.engine, "evaluate_proposal", scored)
+    engine(toy_config(max_iterations=2, refine={"top": 2, "steps": 4})).run(tmp_path / "run")
+    proposals = pd.read_csv(tmp_path / "run" / "proposals.csv")
+    history = pd.read_csv(tmp_path / "run" / "history.csv")
+    for iteration in range(2):
+        mine = proposals[proposals["iteration"] == iteration]
+        assert sorted(mine["status"]) == ["done", "done", "refined", "refined"]
+        assert sorted(j[2] or 0 for j in seen if j[0] == iteration) == [0, 0, 4, 4]  # the short jobs: steps None
+    assert list(history["group"].str.startswith("enc1.0")) == [True, True]
+    assert list(history["score"]) == [0.9, 0.9] and list(history["fine_tune_steps"]) == [4, 4]
+    assert not list((tmp_path / "run" / "checkpoints").glob("iter-*-refined.pt"))  # removed with the iteration
+
+
+@pytest.mark.parametrize("refine, message", [
+    ({"top": 1}, "netadapt.refine.top: 1 would fine-tune the short-term winner again and keep it whatever it "
+                 "scores; set 2 or more to choose among the best, or 0 for none"),
+    ({"top": 2, "steps": 2}, "netadapt.refine.steps: 2 is not more than netadapt.short_term.steps (2); the "
+                             "refining fine-tune is the longer one: set more steps, or refine.top: 0"),
+])
+def test_a_refine_that_cannot_choose_is_refused(refine, message):
+    with pytest.raises(ConfigError) as err:
+        toy_config(refine=refine)
+    assert str(err.value) == message
 
 
 def test_a_step_no_group_can_make_is_halved_and_the_run_reaches_its_budget(tmp_path):

@@ -72,3 +72,15 @@ def test_replaying_past_the_last_iteration_is_refused(run):
     n = len(history)
     with pytest.raises(RunError, match=rf"^iteration {n}: the run has {n} iterations \(0\.\.{n - 1}\)$"):
         list(replay_iterations(reference, cfg, ToyTask(), history, prune_history, EXAMPLE, n))
+
+
+def test_replay_of_a_refined_run_fine_tunes_each_kept_proposal_as_long_as_the_run_did(tmp_path):
+    # netadapt.refine keeps a proposal fine-tuned for refine.steps, not short_term.steps: history.csv says which.
+    cfg = toy_config(initial_reduction=0.05, max_iterations=2, refine={"top": 2, "steps": 5},
+                     short_term={"steps": 3, "batch_size": 8, "lr": 0.01, "distill": 0.5})
+    engine(cfg).run(tmp_path / "run")
+    reference, history, prune_history = _inputs(tmp_path / "run")
+    assert [int(r["fine_tune_steps"]) for r in history] == [5, 5]
+    for step in replay_iterations(reference, cfg, ToyTask(), history, prune_history, EXAMPLE, len(history) - 1):
+        saved = read_checkpoint(tmp_path / "run" / "checkpoints" / f"iter-{step.iteration:04d}.pt")["state_dict"]
+        assert all(torch.equal(step.model.state_dict()[name], tensor) for name, tensor in saved.items())

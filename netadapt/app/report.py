@@ -158,7 +158,9 @@ def _iterations(history: list[dict], proposals: list[dict], metric: str) -> str:
     for row in history:
         i = int(row["iteration"])
         rows = by_iteration.get(i, [])
-        done = sorted((r for r in rows if r["status"] == "done" and r.get("score") is not None),
+        # With netadapt.refine the pick was made among the refined proposals, on their longer fine-tune's score.
+        stage = "refined" if any(r["status"] == "refined" for r in rows) else "done"
+        done = sorted((r for r in rows if r["status"] == stage and r.get("score") is not None),
                       key=lambda r: float(r["score"]), reverse=True)
         runner = next((r for r in done if not (r["group"] == row["group"] and int(r["width"]) == int(row["width"]))),
                       None)

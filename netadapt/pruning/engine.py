@@ -361,10 +361,13 @@ class NetAdapt:
         write_json_atomic(path, checks + [check])
         return check
 
-    def _jobs(self, parent: nn.Module, groups: list[ChannelGroup], proposals: list[Proposal]):
-        """The proposals as executor jobs, and what they share; a remote executor gets a CPU copy of the parent
-        and no task object (its workers build the task from the config)."""
-        jobs = [ProposalJob(p, groups[p.group_index], self._seed(p.iteration, p.group_index)) for p in proposals]
+    def _jobs(self, parent: nn.Module, groups: list[ChannelGroup], proposals: list[Proposal],
+              steps: int | None = None):
+        """The proposals as executor jobs (fine-tuned for `steps`, if not short_term.steps), and what they share; a
+        remote executor gets a CPU copy of the parent and no task object (its workers build the task from the
+        config)."""
+        jobs = [ProposalJob(p, groups[p.group_index], self._seed(p.iteration, p.group_index), steps)
+                for p in proposals]
         if not getattr(self.executor, "remote", False):
             return jobs, IterationContext(parent=parent, config=self.cfg, task=self.task)
         if any(t.device.type != "cpu" for t in parent.state_dict().values()):
@@ -459,9 +462,9 @@ class NetAdapt:
                 save_checkpoint(rd.iteration_checkpoint(iteration), current, self.cfg.model,
                                 extra={"prune_history": prune_history, "iteration": iteration})
                 rd.write_history(history)
-                best_path = rd.best_proposal_checkpoint(iteration)
-                if best_path.exists():
-                    best_path.unlink()
+                for path in (rd.best_proposal_checkpoint(iteration), rd.refined_proposal_checkpoint(iteration)):
+                    if path.exists():
+                        path.unlink()
                 bar.set_postfix(resource=f"{row['resource']:.4g}", budget=f"{budget:.4g}", group=row["group"])
                 bar.update(1)
         finally:
@@ -582,34 +585,11 @@ class NetAdapt:
         bar = tqdm(total=len(proposals), initial=len(proposals) - len(to_run), desc=f"iteration {iteration}",
                    leave=False, disable=not self.progress, dynamic_ncols=True)
         jobs, context = self._jobs(current, groups, to_run)
-        results = self.executor.map(evaluate_proposal, jobs, context)
-        try:
-            for job, outcome in results:
-                proposal = job.proposal
-                if isinstance(outcome, BaseException):
-                    rows.append(self._row(proposal, parent, "failed", None, 0.0, {},
-                                          error=f"{type(outcome).__name__}: {outcome}"[:300]))
-                    self._log(f"iteration {iteration}: proposal {proposal.group}@{proposal.width} failed: {outcome}")
-                else:
-                    score = score_proposal(outcome.metrics, self.task.metric, self.higher_is_better,
-                                           self.na.selection, current_metric, resource, proposal.resource)
-                    if best is None or selection_key(score, proposal.group_index) > selection_key(best[0], best[3]):
-                        best = (score, proposal.group, proposal.width, proposal.group_index)
-                        save_checkpoint(best_path, outcome.model, self.cfg.model,
-                                        extra={"parent": parent, "group": proposal.group, "width": proposal.width,
-                                               "score": score, "metrics": outcome.metrics})
-                    confirmation = None
-                    if proposal in measured:
-                        confirmation = (measured[proposal][0], (resource - proposal.resource) / resource)
-                    rows.append(self._row(proposal, parent, "done", score, outcome.seconds, outcome.metrics,
-                                          screening=screened.get(proposal), confirmation=confirmation))
-                rd.write_proposals(rows)
-                bar.update(1)
-        finally:
-            bar.close()
-            close = getattr(results, "close", None)
-            if close is not None:
-                close()  # an interrupted iteration stops the proposals still running
+        best = self._evaluate(rd, rows, jobs, context, best, best_path, parent, "done", bar,
+                              (current_metric, resource), screened, measured)
+        if best is not None and self.na.refine.top:
+            best, best_path = self._refine(rd, rows, current, groups, proposals, parent, best, best_path,
+                                           (current_metric, resource), screened, measured)
         if self._target_values:  # a column per target on this iteration's proposals
             for r in rows:
                 values = self._target_values.get((r["iteration"], r["group"], int(r["width"])))
@@ -632,6 +612,9 @@ class NetAdapt:
                "resource": kept_resource, "target": target, "score": payload["extra"]["score"],
                "seconds": round(time.perf_counter() - start, 2)}
         row.update({f"val_{k}": v for k, v in payload["extra"]["metrics"].items()})
+        if self.na.refine.top:  # how long the kept network was fine-tuned: what a replay of it must run
+            refined = best_path == rd.refined_proposal_checkpoint(iteration)
+            row["fine_tune_steps"] = self.na.refine.steps if refined else self.na.short_term.steps
         if sampler is not None:  # what the paired width search cost
             row.update(parent_resource=resource, timed_rounds=sampler.rounds_timed, search_seconds=round(search, 2))
         values = getattr(self.oracle, "values", None)
@@ -641,6 +624,78 @@ class NetAdapt:
             row.update(predicted_saving=(resource - chosen.resource) / resource, measured_saving=measured[chosen][0],
                        confirmed=measured[chosen][1])
         return model, row, kept
+
+    def _evaluate(self, rd: RunDir, rows: list[dict], jobs: list[ProposalJob], context: IterationContext, best,
+                  best_path: Path, parent: str, status: str, bar, scoring: tuple[float, float], screened: dict,
+                  measured: dict):
+        """Run the jobs on the executor, a proposals.csv row each (`status`, or failed), and keep the best one's
+        network in `best_path`; returns (score, group, width, group index) of the best so far."""
+        current_metric, resource = scoring
+        results = self.executor.map(evaluate_proposal, jobs, context)
+        try:
+            for job, outcome in results:
+                proposal = job.proposal
+                if isinstance(outcome, BaseException):
+                    rows.append(self._row(proposal, parent, "failed", None, 0.0, {},
+                                          error=f"{type(outcome).__name__}: {outcome}"[:300]))
+                    self._log(f"iteration {proposal.iteration}: proposal {proposal.group}@{proposal.width} failed: "
+                              f"{outcome}")
+                else:
+                    score = score_proposal(outcome.metrics, self.task.metric, self.higher_is_better,
+                                           self.na.selection, current_metric, resource, proposal.resource)
+                    if best is None or selection_key(score, proposal.group_index) > selection_key(best[0], best[3]):
+                        best = (score, proposal.group, proposal.width, proposal.group_index)
+                        save_checkpoint(best_path, outcome.model, self.cfg.model,
+                                        extra={"parent": parent, "group": proposal.group, "width": proposal.width,
+                                               "score": score, "metrics": outcome.metrics})
+                    confirmation = None
+                    if proposal in measured:
+                        confirmation = (measured[proposal][0], (resource - proposal.resource) / resource)
+                    rows.append(self._row(proposal, parent, status, score, outcome.seconds, outcome.metrics,
+                                          screening=screened.get(proposal), confirmation=confirmation))
+                rd.write_proposals(rows)
+                bar.update(1)
+        finally:
+            bar.close()
+            close = getattr(results, "close", None)
+            if close is not None:
+                close()  # an interrupted iteration stops the proposals still running
+        return best
+
+    def _refine(self, rd: RunDir, rows: list[dict], current: nn.Module, groups: list[ChannelGroup],
+                proposals: list[Proposal], parent: str, best, best_path: Path, scoring: tuple[float, float],
+                screened: dict, measured: dict):
+        """Successive halving (`netadapt.refine`): the `top` best proposals of the short-term fine-tune are
+        fine-tuned again from the pruned parent for `refine.steps` steps (the same seed), rows with status
+        `refined`, and the best of those is kept. Returns the best and the checkpoint holding its network."""
+        iteration = proposals[0].iteration
+        by_cut = {(p.group, p.width): p for p in proposals}
+        mine = [r for r in rows if r["iteration"] == iteration and r["parent"] == parent
+                and (r["group"], int(r["width"])) in by_cut]
+        ranked = sorted((by_cut[(r["group"], int(r["width"]))] for r in mine if r["status"] == "done"),
+                        key=lambda p: selection_key(self._score_of(mine, p), p.group_index), reverse=True)
+        top = ranked[: self.na.refine.top]
+        if len(top) < 2:
+            return best, best_path  # one proposal fine-tuned: nothing to choose between
+        refined_path = rd.refined_proposal_checkpoint(iteration)
+        refined_best = self._best_so_far(refined_path, parent, proposals)
+        done = {(r["group"], int(r["width"])) for r in mine if r["status"] == "refined"}
+        to_run = [p for p in top if (p.group, p.width) not in done]
+        bar = tqdm(total=len(top), initial=len(top) - len(to_run), desc=f"iteration {iteration} refine",
+                   leave=False, disable=not self.progress, dynamic_ncols=True)
+        jobs, context = self._jobs(current, groups, to_run, steps=self.na.refine.steps)
+        refined_best = self._evaluate(rd, rows, jobs, context, refined_best, refined_path, parent, "refined", bar,
+                                      scoring, screened, measured)
+        if refined_best is None:  # every refining fine-tune failed: the short-term pick stands
+            self._log(f"iteration {iteration}: every refining fine-tune failed; keeping the short-term best")
+            return best, best_path
+        return refined_best, refined_path
+
+    @staticmethod
+    def _score_of(rows: list[dict], p: Proposal) -> float:
+        """The short-term score proposals.csv records for proposal `p`."""
+        return next(float(r["score"]) for r in rows
+                    if r["status"] == "done" and r["group"] == p.group and int(r["width"]) == p.width)
 
     def _recoveries(self, rows: list[dict], iteration: int) -> dict[str, float]:
         """Per group, what the short-term fine-tune added to the screening score of the group's latest

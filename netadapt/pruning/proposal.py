@@ -9,6 +9,7 @@ that runs in another process gets no task object: it builds the task from the co
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from dataclasses import dataclass, field
 from typing import Any
@@ -38,11 +39,13 @@ class Proposal:
 
 @dataclass(frozen=True)
 class ProposalJob:
-    """One proposal to fine-tune and score: the group to prune (names and channel maps, no modules) and the seed."""
+    """One proposal to fine-tune and score: the group to prune (names and channel maps, no modules), the seed, and
+    the fine-tune's length if not `short_term.steps` (the longer one of `netadapt.refine`)."""
 
     proposal: Proposal
     group: ChannelGroup = field(repr=False)
     seed: int
+    steps: int | None = None
 
 
 @dataclass(frozen=True)
@@ -71,14 +74,17 @@ def proposal_seed(run_seed: int, iteration: int, group_index: int) -> int:
 
 def evaluate_proposal(job: ProposalJob, context: IterationContext) -> ProposalOutcome:
     """Prune a copy of the parent (L2 norm), short-term fine-tune it with the job's seed (distilling from the
-    parent where `short_term.distill` says so), score it on `val`."""
+    parent where `short_term.distill` says so) for the job's steps, score it on `val`."""
     start = time.perf_counter()
     cfg = context.config
     task = context.task if context.task is not None else config_task(cfg)
     device = resolve_device(cfg.device)
     model = pruned_copy(context.parent, job.group, job.proposal.width)
-    finetune(model, task, cfg.netadapt.short_term, device=device, seed=job.seed, workers=cfg.data.workers,
-             progress=False, teacher=context.parent)
+    recipe = cfg.netadapt.short_term
+    if job.steps is not None:
+        recipe = dataclasses.replace(recipe, steps=job.steps)
+    finetune(model, task, recipe, device=device, seed=job.seed, workers=cfg.data.workers, progress=False,
+             teacher=context.parent)
     metrics = task.evaluate(model, "val", device=device)
     return ProposalOutcome(metrics=metrics, model=model.cpu(), seconds=time.perf_counter() - start)
 

@@ -1,7 +1,8 @@
 """A finished run's iteration networks rebuilt from its reference, history.csv and widths.json, without the search.
 
 Each iteration kept one proposal: its parent cut to the chosen width by L2 norm and short-term fine-tuned with that
-proposal's seed, which is the job the run ran for it (`evaluate_proposal`). Running those jobs again, one per
+proposal's seed (for history.csv's `fine_tune_steps` where `netadapt.refine` kept a longer fine-tune), which is
+the job the run ran for it (`evaluate_proposal`). Running those jobs again, one per
 iteration, gives every iteration's network back for one short-term fine-tune each: the networks of iterations
 whose checkpoints a run did not keep. Each replayed step is checked against the run: the same kept channels as
 widths.json records, and the same val score as history.csv (the check that the replay is still on the run's
@@ -69,7 +70,9 @@ def replay_iterations(reference: nn.Module, cfg: RunConfig, task: Any, history: 
             raise RunError(f"iteration {iteration}: cutting {name} to {width} keeps other channels than the run "
                            f"did (widths.json): the replay has left the run's path")
         proposal = Proposal(iteration, name, index, width, float(row["resource"]))
-        job = ProposalJob(proposal, groups[index], proposal_seed(cfg.seed, iteration, index))
+        steps = row.get("fine_tune_steps")  # a refined pick (netadapt.refine) was fine-tuned longer
+        job = ProposalJob(proposal, groups[index], proposal_seed(cfg.seed, iteration, index),
+                          int(steps) if steps not in (None, "") else None)
         outcome = evaluate_proposal(job, IterationContext(parent=current, config=cfg, task=task))
         step = ReplayedIteration(iteration, name, width, outcome.model.eval(), outcome.metrics,
                                  float(row[f"val_{metric}"]))

@@ -23,6 +23,7 @@ __all__ = [
     "DataConfig",
     "ResourceConfig",
     "TaskConfig",
+    "RefineConfig",
     "TrainConfig",
     "PretrainConfig",
     "NetAdaptConfig",
@@ -194,6 +195,17 @@ class PretrainConfig(TrainConfig):
 
 
 @dataclass(frozen=True)
+class RefineConfig:
+    """`netadapt.refine:` successive halving of an iteration's proposals. The `top` best after the short-term
+    fine-tune are fine-tuned again from the pruned parent, for `steps` steps in all (the short-term recipe, the
+    same seed), and the best of those is kept: a score less biased toward the cuts that recover fastest. `top: 0`
+    (the default) keeps the best short-term score, the paper's rule."""
+
+    top: int = field(default=0, metadata={"min": 0})
+    steps: int = field(default=100, metadata={"min": 1})
+
+
+@dataclass(frozen=True)
 class NetAdaptConfig:
     """`netadapt:` the schedule, the width search, the selection rule and the two fine-tunes."""
 
@@ -211,7 +223,17 @@ class NetAdaptConfig:
     short_term: TrainConfig = field(default_factory=lambda: TrainConfig(steps=100, schedule="constant",
                                                                         lr=0.001))
     long_term: TrainConfig = field(default_factory=lambda: TrainConfig(steps=2000))
+    refine: RefineConfig = field(default_factory=RefineConfig)
     uniform_baseline: tuple[float, ...] = field(default=(), metadata={"min": 0, "min_exclusive": True, "max": 1})
+
+    def __post_init__(self):
+        if self.refine.top == 1:
+            raise ConfigError("netadapt.refine.top: 1 would fine-tune the short-term winner again and keep it "
+                              "whatever it scores; set 2 or more to choose among the best, or 0 for none")
+        if self.refine.top and self.refine.steps <= self.short_term.steps:
+            raise ConfigError(f"netadapt.refine.steps: {self.refine.steps} is not more than "
+                              f"netadapt.short_term.steps ({self.short_term.steps}); the refining fine-tune is "
+                              f"the longer one: set more steps, or refine.top: 0")
 
 
 @dataclass(frozen=True)

@@ -173,6 +173,10 @@ class RunDir:
     def best_proposal_checkpoint(self, iteration: int) -> Path:
         return self.checkpoints / f"iter-{iteration:04d}-best.pt"
 
+    def refined_proposal_checkpoint(self, iteration: int) -> Path:
+        """The best proposal of the iteration in progress after `netadapt.refine`'s longer fine-tune."""
+        return self.checkpoints / f"iter-{iteration:04d}-refined.pt"
+
     @property
     def reference_checkpoint(self) -> Path:
         return self.checkpoints / "reference.pt"
