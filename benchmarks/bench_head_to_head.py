@@ -68,7 +68,13 @@ class Candidate:
 
 def netadapt_network(run_dir: Path, reference, iteration: int, example) -> torch.nn.Module:
     """The pruned network after `iteration`, with its short-term-fine-tuned weights, before any long-term one."""
-    payload = read_checkpoint(run_dir / "checkpoints" / f"iter-{iteration:04d}.pt")
+    return iteration_network(run_dir / "checkpoints", reference, iteration, example)
+
+
+def iteration_network(checkpoints: Path, reference, iteration: int, example) -> torch.nn.Module:
+    """The network of CHECKPOINTS/iter-NNNN.pt (a run's, or one rebuilt by replay_iterations.py); a float16 copy
+    is cast to the reference's float32 by load_state_dict."""
+    payload = read_checkpoint(checkpoints / f"iter-{iteration:04d}.pt")
     model = restore_pruned(reference, payload["extra"]["prune_history"], example)
     model.load_state_dict(payload["state_dict"])
     return model

@@ -16,17 +16,20 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import statistics
+import sys
 import time
 from pathlib import Path
 
 import torch
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from bench_head_to_head import iteration_network  # noqa: E402
+
 from netadapt.app.plots import load_run_models
 from netadapt.io import write_json_atomic
-from netadapt.pruning.engine import restore_pruned
 from netadapt.pruning.groups import channel_groups
 from netadapt.pruning.proposal import IterationContext, Proposal, ProposalJob, evaluate_proposal, proposal_seed
-from netadapt.runs.checkpoint import read_checkpoint
 from netadapt.runs.rundir import read_rows
 from netadapt.tasks import create_task
 
@@ -37,11 +40,7 @@ def parent_network(checkpoints: Path, reference, iteration: int, example):
     """The network iteration `iteration` started from."""
     if iteration == 0:
         return reference
-    path = checkpoints / f"iter-{iteration - 1:04d}.pt"
-    payload = read_checkpoint(path)
-    model = restore_pruned(reference, payload["extra"]["prune_history"], example)
-    model.load_state_dict(payload["state_dict"])  # a float16 copy is cast to the model's float32
-    return model.eval()
+    return iteration_network(checkpoints, reference, iteration - 1, example).eval()
 
 
 def main() -> None:
