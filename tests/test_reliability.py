@@ -565,7 +565,14 @@ def hooked_finetune(*args, **kwargs):
         end = time.time() + 60
         while time.time() < end:
             time.sleep(0.05)
-    result = finetune(*args, **kwargs)
+    slow = None
+    if os.environ.get("KILLTEST_SLOW_FINETUNE") == desc:  # a few ms a step: a kill "during" it lands in it
+        slow = args[0].register_forward_pre_hook(lambda module, inputs: time.sleep(0.005))
+    try:
+        result = finetune(*args, **kwargs)
+    finally:
+        if slow is not None:
+            slow.remove()
     event(f"finetuned {desc}")
     return result
 
@@ -661,7 +668,7 @@ class ToyCli:
                 proc = self.start(out, *flags, slow_write=r"^iter-\d{4}\.pt$", slow_seconds=3)
                 landed = self.wait_for(proc, lambda e: e.startswith("slow-write"))
             elif moment == "long-term":
-                proc = self.start(out, *flags)
+                proc = self.start(out, *flags, slow_finetune="long-term")
                 landed = self.wait_for(proc, lambda e: e == "finetune long-term")
                 time.sleep(rng.uniform(0.05, 0.5))
             else:
