@@ -672,9 +672,10 @@ class NetAdapt:
         by_cut = {(p.group, p.width): p for p in proposals}
         mine = [r for r in rows if r["iteration"] == iteration and r["parent"] == parent
                 and (r["group"], int(r["width"])) in by_cut]
-        ranked = sorted((by_cut[(r["group"], int(r["width"]))] for r in mine if r["status"] == "done"),
-                        key=lambda p: selection_key(self._score_of(mine, p), p.group_index), reverse=True)
-        top = ranked[: self.na.refine.top]
+        ranked = sorted(((float(r["score"]), by_cut[(r["group"], int(r["width"]))]) for r in mine
+                         if r["status"] == "done"),
+                        key=lambda sp: selection_key(sp[0], sp[1].group_index), reverse=True)
+        top = [p for _, p in ranked[: self.na.refine.top]]
         if len(top) < 2:
             return best, best_path  # one proposal fine-tuned: nothing to choose between
         refined_path = rd.refined_proposal_checkpoint(iteration)
@@ -690,12 +691,6 @@ class NetAdapt:
             self._log(f"iteration {iteration}: every refining fine-tune failed; keeping the short-term best")
             return best, best_path
         return refined_best, refined_path
-
-    @staticmethod
-    def _score_of(rows: list[dict], p: Proposal) -> float:
-        """The short-term score proposals.csv records for proposal `p`."""
-        return next(float(r["score"]) for r in rows
-                    if r["status"] == "done" and r["group"] == p.group and int(r["width"]) == p.width)
 
     def _recoveries(self, rows: list[dict], iteration: int) -> dict[str, float]:
         """Per group, what the short-term fine-tune added to the screening score of the group's latest
