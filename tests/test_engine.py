@@ -8,6 +8,7 @@ import math
 import pandas as pd
 import pytest
 import torch
+import yaml
 from toys import TinyEncoderDecoder, ToyTask
 
 import netadapt.pruning.engine
@@ -191,6 +192,30 @@ def test_resume_with_another_config_is_refused(tmp_path):
     engine(toy_config(max_iterations=1)).run(tmp_path / "run")
     with pytest.raises(ConfigError, match=r"the config differs from the one this run started with"):
         engine(toy_config(max_iterations=2)).run(tmp_path / "run", resume=True)
+
+
+def test_a_run_started_before_a_config_key_existed_resumes(tmp_path, monkeypatch):
+    cfg = toy_config(max_iterations=3)
+    clean = engine(cfg).run(tmp_path / "clean")
+    original = netadapt.pruning.engine.evaluate_proposal
+    calls = [0]
+
+    def dying(job, context):
+        calls[0] += 1
+        if calls[0] == 4:  # in the second iteration
+            raise Kill()
+        return original(job, context)
+
+    with monkeypatch.context() as patch:
+        patch.setattr(netadapt.pruning.engine, "evaluate_proposal", dying)
+        with pytest.raises(Kill):
+            engine(cfg).run(tmp_path / "run")
+    path = tmp_path / "run" / "config.yaml"  # as a version without netadapt.min_keep wrote it
+    raw = yaml.safe_load(path.read_text())
+    del raw["netadapt"]["min_keep"]
+    path.write_text(yaml.safe_dump(raw, sort_keys=False))
+    resumed = engine(cfg).run(tmp_path / "run", resume=True)
+    assert resumed.widths == clean.widths
 
 
 def test_unreachable_budget_is_refused_before_any_work(tmp_path):
@@ -402,6 +427,29 @@ def test_a_run_that_ends_above_its_budget_says_why(tmp_path):
     assert summary["budget_met"] is False and result.summary["budget_met"] is False
     assert summary["stop_reason"] == "netadapt.max_iterations (1) reached"
     assert summary["resource_after"] > summary["budget"]
+
+
+def test_min_keep_floors_every_group_at_its_share_of_the_reference_width(tmp_path):
+    free = engine(toy_config(max_iterations=8)).run(tmp_path / "free")
+    assert free.widths == {"enc1.0+dec1.0": 32, "enc2.0": 40}  # enc2.0 is cut to 40 of 64 without a floor
+    floored = engine(toy_config(max_iterations=8, min_keep=0.7)).run(tmp_path / "floored")
+    # The floors: ceil(0.7 * 64) = 45 -> 48 on the grid of 4 for enc2.0; ceil(0.7 * 32) = 23 -> 24 for enc1.0+dec1.0.
+    assert floored.widths == {"enc1.0+dec1.0": 28, "enc2.0": 48}
+    assert floored.summary["stop_reason"] == "budget met"
+    rows = pd.read_csv(tmp_path / "floored" / "proposals.csv")
+    reference = {"enc1.0+dec1.0": 32, "enc2.0": 64}
+    assert all(w >= 0.7 * reference[g] for g, w in zip(rows["group"], rows["width"]))
+    last = rows[rows["iteration"] == rows["iteration"].max()]
+    assert list(last["group"]) == ["enc1.0+dec1.0"]  # enc2.0 is at its floor and sits the iteration out
+
+
+def test_a_floor_that_leaves_the_budget_out_of_reach_is_refused_naming_it(tmp_path):
+    with pytest.raises(ConfigError) as info:
+        engine(toy_config(min_keep=0.9)).run(tmp_path / "run")
+    assert str(info.value) == (
+        "resource.budget: not reachable: the smallest network (every group at 0.9 of its width in the reference, "
+        "and at least 4 channels) costs 2.146e+06 MACs, above the budget 1.942e+06; raise the budget or lower "
+        "netadapt.min_keep or netadapt.min_channels")
 
 
 def test_excluded_layers_are_never_pruned(tmp_path):

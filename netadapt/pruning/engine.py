@@ -167,6 +167,11 @@ class NetAdapt:
         self.example = example_inputs if example_inputs is not None else torch.randn(1, 3, *config.input_size)
         self.higher_is_better = getattr(task, "higher_is_better", {}).get(task.metric, True)
         self._shape_space = None  # the reference's channel-group shape space, made when a lut oracle needs it
+        # netadapt.min_keep: no group goes below this share of its width in the reference (`model`), nor below
+        # netadapt.min_channels; a group at its floor sits the iterations out.
+        self._floors = {g.name: max(self.na.min_channels, math.ceil(self.na.min_keep * g.width))
+                        for g in channel_groups(model, self.example, exclude=self.na.exclude)
+                        } if self.na.min_keep > 0 else {}
         # A measured oracle (one that times blocks of calls) is asked paired questions, never absolute ones.
         r = config.resource
         self._paired = (PairedRule(r.confidence, r.min_rounds, r.max_rounds, r.round_calls)
@@ -194,10 +199,17 @@ class NetAdapt:
     def _resource(self, model: nn.Module) -> float:
         return float(self.oracle.resource(model))
 
+    def _min_width(self, group: ChannelGroup) -> int:
+        """The narrowest width `group` may be cut to (before rounding up to its grid)."""
+        return self._floors.get(group.name, self.na.min_channels)
+
+    def _floor_keys(self) -> str:
+        return "netadapt.min_keep or netadapt.min_channels" if self.na.min_keep > 0 else "netadapt.min_channels"
+
     def _smallest(self, model: nn.Module) -> nn.Module:
         smallest = copy.deepcopy(model)
         for group in channel_groups(smallest, self.example, exclude=self.na.exclude):
-            width = max(self.na.min_channels, self.na.granularity)
+            width = max(self._min_width(group), self.na.granularity)
             if group.width > width:
                 current = {g.name: g for g in channel_groups(smallest, self.example)}[group.name]
                 prune_group(smallest, current, width)
@@ -215,14 +227,16 @@ class NetAdapt:
             out = [t for t in self.oracle.summary(model, smallest) if not t["met"]]
             raise ConfigError("resource.targets: not reachable: " + "; ".join(
                 f"the smallest network costs {t['after']:.4g} {t['unit']} on {t['name']}, above its budget "
-                f"{t['budget']:.4g}" for t in out) + "; raise those budgets or lower netadapt.min_channels")
+                f"{t['budget']:.4g}" for t in out) + f"; raise those budgets or lower {self._floor_keys()}")
         if budget < floor:
+            at = f"{max(self.na.min_channels, self.na.granularity)} channels"
+            if self.na.min_keep > 0:
+                at = f"{self.na.min_keep:g} of its width in the reference, and at least {at}"
             raise ConfigError(
-                f"resource.budget: not reachable: the smallest network (every group at "
-                f"{max(self.na.min_channels, self.na.granularity)} channels"
+                f"resource.budget: not reachable: the smallest network (every group at {at}"
                 f"{', but those netadapt.exclude names' if self.na.exclude else ''}) "
                 f"costs {floor:.4g} {self.oracle.unit}, "
-                f"above the budget {budget:.4g}; raise the budget or lower netadapt.min_channels"
+                f"above the budget {budget:.4g}; raise the budget or lower {self._floor_keys()}"
             )
         cap = self.na.initial_reduction / (1 - self.na.decay) if self.na.decay < 1 else math.inf
         if initial * (1 - cap) > budget:
@@ -276,17 +290,17 @@ class NetAdapt:
                 required = (resource - target) / resource
                 mac_required = min(required / self._latency_per_mac.get(group.name, 1.0), 0.95)
                 hint = search_width(model, group, macs * (1 - mac_required), self._macs.resource,
-                                    self.na.granularity, self.na.min_channels)
+                                    self.na.granularity, self._min_width(group))
                 if lazy:
                     if hint is not None:
                         proposals.append(Proposal(iteration, group.name, index, hint.width, target))
                     continue
                 choice = search_width_paired(model, group, required, sampler, resource, self.na.granularity,
-                                             self.na.min_channels, hint.width if hint is not None else None)
+                                             self._min_width(group), hint.width if hint is not None else None)
                 if choice is not None:
                     self._learn_latency_per_mac(model, group, choice.width, macs, 1 - choice.resource / resource)
             else:
-                choice = search_width(model, group, target, price, self.na.granularity, self.na.min_channels)
+                choice = search_width(model, group, target, price, self.na.granularity, self._min_width(group))
             if choice is None:
                 continue
             if hasattr(self.oracle, "no_worse"):  # resource.targets: no target may go up
@@ -756,7 +770,7 @@ class NetAdapt:
                     break
                 group = groups[p.group_index]
                 choice = search_width_paired(current, group, required, sampler, resource, self.na.granularity,
-                                             self.na.min_channels, p.width)
+                                             self._min_width(group), p.width)
                 if choice is None:
                     continue
                 self._learn_latency_per_mac(current, group, choice.width, macs, 1 - choice.resource / resource)

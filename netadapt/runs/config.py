@@ -211,6 +211,7 @@ class NetAdaptConfig:
 
     granularity: int = field(default=8, metadata={"min": 1})
     min_channels: int = field(default=8, metadata={"min": 1})
+    min_keep: float = field(default=0.0, metadata={"min": 0, "max": 1})
     initial_reduction: float = field(default=0.025, metadata={"min": 0, "min_exclusive": True, "max": 1})
     decay: float = field(default=0.96, metadata={"min": 0, "min_exclusive": True, "max": 1})
     max_iterations: int = field(default=60, metadata={"min": 1})

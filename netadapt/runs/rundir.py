@@ -30,7 +30,9 @@ from netadapt.io import (
     write_json_atomic,
     write_text_atomic,
 )
+from netadapt.runs.config import config_from_dict
 from netadapt.runs.lock import LOCK_NAME, check_unlocked
+from netadapt.schema import to_dict
 
 __all__ = ["RunDir", "read_rows", "write_rows", "environment", "HISTORY_COLUMNS", "PROPOSAL_COLUMNS"]
 
@@ -290,8 +292,13 @@ class RunDir:
 
 def _without_executor(config_text: str) -> object:
     """A run's config as compared on resume: where the proposals run (`executor:`) may change between sessions,
-    e.g. a run started on one machine continues on a Ray cluster; everything that decides the result may not."""
+    e.g. a run started on one machine continues on a Ray cluster; everything that decides the result may not.
+    Keys added to the config since the run started take their defaults, which keep the earlier behaviour."""
     raw = yaml.safe_load(config_text)
+    try:
+        raw = to_dict(config_from_dict(raw))
+    except ConfigError:
+        pass  # not a config this version reads: compared as written, so it differs
     if isinstance(raw, dict):
         raw.pop("executor", None)
     return raw
