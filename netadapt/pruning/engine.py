@@ -169,9 +169,10 @@ class NetAdapt:
         self._shape_space = None  # the reference's channel-group shape space, made when a lut oracle needs it
         # netadapt.min_keep: no group goes below this share of its width in the reference (`model`), nor below
         # netadapt.min_channels; a group at its floor sits the iterations out.
-        self._floors = {g.name: max(self.na.min_channels, math.ceil(self.na.min_keep * g.width))
-                        for g in channel_groups(model, self.example, exclude=self.na.exclude)
-                        } if self.na.min_keep > 0 else {}
+        self._floors: dict[str, int] = {}
+        if self.na.min_keep > 0:
+            self._floors = {g.name: max(self.na.min_channels, math.ceil(self.na.min_keep * g.width))
+                            for g in channel_groups(model, self.example, exclude=self.na.exclude)}
         # A measured oracle (one that times blocks of calls) is asked paired questions, never absolute ones.
         r = config.resource
         self._paired = (PairedRule(r.confidence, r.min_rounds, r.max_rounds, r.round_calls)
