@@ -168,10 +168,11 @@ class NetAdapt:
         self.higher_is_better = getattr(task, "higher_is_better", {}).get(task.metric, True)
         self._shape_space = None  # the reference's channel-group shape space, made when a lut oracle needs it
         # netadapt.min_keep: no group goes below this share of its width in the reference (`model`), nor below
-        # netadapt.min_channels; a group at its floor sits the iterations out.
+        # netadapt.min_channels; a group at its floor sits the iterations out. (Rounded before the ceiling, so
+        # that 0.3 of 10 channels is 3, not the 4 that 3.0000000000000004 would give.)
         self._floors: dict[str, int] = {}
         if self.na.min_keep > 0:
-            self._floors = {g.name: max(self.na.min_channels, math.ceil(self.na.min_keep * g.width))
+            self._floors = {g.name: max(self.na.min_channels, math.ceil(round(self.na.min_keep * g.width, 9)))
                             for g in channel_groups(model, self.example, exclude=self.na.exclude)}
         # A measured oracle (one that times blocks of calls) is asked paired questions, never absolute ones.
         r = config.resource
