@@ -169,7 +169,7 @@ class NetAdapt:
         self._shape_space = None  # the reference's channel-group shape space, made when a lut oracle needs it
         # netadapt.min_keep: no group goes below this share of its width in the reference (`model`), nor below
         # netadapt.min_channels; a group at its floor sits the iterations out. (Rounded before the ceiling, so
-        # that 0.3 of 10 channels is 3, not the 4 that 3.0000000000000004 would give.)
+        # that 0.07 of 100 channels is 7, not the 8 that 7.000000000000001 would give.)
         self._floors: dict[str, int] = {}
         if self.na.min_keep > 0:
             self._floors = {g.name: max(self.na.min_channels, math.ceil(round(self.na.min_keep * g.width, 9)))
