@@ -8,6 +8,7 @@ import sys
 
 import pytest
 import torch
+import yaml
 
 from netadapt import create_model
 from netadapt.app.cli import main
@@ -208,6 +209,15 @@ def test_train_writes_a_learning_curve_and_resumes_after_a_kill(write_yaml, tmp_
     assert main(["train", path, "--out", str(cut)]) == 2
     assert capsys.readouterr().err == (f"netadapt: error: {cut} holds an unfinished training (state.pt); continue it "
                                        f"with --resume or choose another --out\n")
+    # As a version without netadapt.min_keep wrote it: a key added since counts at its default.
+    raw = yaml.safe_load((cut / "config.yaml").read_text())
+    del raw["netadapt"]["min_keep"]
+    (cut / "config.yaml").write_text(yaml.safe_dump(raw, sort_keys=False))
+    capsys.readouterr()
+    assert main(["train", path, "--out", str(cut), "--resume", "--set", "pretrain.lr=0.5"]) == 2
+    assert capsys.readouterr().err == (f"netadapt: error: {cut}: the config differs from the one this training "
+                                       f"started with ({cut / 'config.yaml'}); resume with that config or choose "
+                                       f"another --out\n")
     assert main(["train", path, "--out", str(cut), "--resume"]) == 0
     assert [line.split(",")[0] for line in (cut / "learning_curve.csv").read_text().splitlines()[1:]] == ["2", "4", "6"]
     a = torch.load(whole / "model.pt", weights_only=True)["state_dict"]

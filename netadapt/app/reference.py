@@ -15,7 +15,7 @@ from netadapt.io import write_json_atomic, write_text_atomic
 from netadapt.pruning.finetune import TrainState, finetune, resolve_device
 from netadapt.runs.checkpoint import create_model, load_checkpoint_into, read_checkpoint, save_checkpoint
 from netadapt.runs.config import RunConfig, dump_config
-from netadapt.runs.rundir import read_rows, write_rows
+from netadapt.runs.rundir import read_rows, same_config, write_rows
 from netadapt.tasks import create_task
 
 __all__ = ["train_reference", "evaluate_checkpoint", "model_config_of_checkpoint"]
@@ -89,7 +89,7 @@ def _start_or_resume(cfg: RunConfig, out_dir: Path, model, resume: bool) -> tupl
     if not state_path.exists():
         raise ConfigError(f"{out_dir}: nothing to resume ({state_path.name} not found); run without --resume")
     saved = (out_dir / "config.yaml").read_text() if (out_dir / "config.yaml").exists() else None
-    if saved != config_text:
+    if saved is None or not same_config(saved, config_text):
         raise ConfigError(f"{out_dir}: the config differs from the one this training started with "
                           f"({out_dir / 'config.yaml'}); resume with that config or choose another --out")
     payload = load_checkpoint_into(model, state_path, cfg.model)

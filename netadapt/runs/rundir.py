@@ -34,7 +34,7 @@ from netadapt.runs.config import config_from_dict
 from netadapt.runs.lock import LOCK_NAME, check_unlocked
 from netadapt.schema import to_dict
 
-__all__ = ["RunDir", "read_rows", "write_rows", "environment", "HISTORY_COLUMNS", "PROPOSAL_COLUMNS"]
+__all__ = ["RunDir", "read_rows", "write_rows", "environment", "same_config", "HISTORY_COLUMNS", "PROPOSAL_COLUMNS"]
 
 # Column types of the tables the engine reads back; metric columns (val_*) follow, typed by their values.
 HISTORY_COLUMNS = {"iteration": int, "group": str, "width": int, "widths": str, "resource": float,
@@ -196,7 +196,7 @@ class RunDir:
             if resume:
                 if not config_path.is_file():
                     raise ConfigError(f"{self.path}: --resume needs a run directory, but it has no config.yaml")
-                if _without_executor(config_path.read_text(encoding="utf-8")) != _without_executor(config_text):
+                if not same_config(config_path.read_text(encoding="utf-8"), config_text):
                     raise ConfigError(f"{self.path}: the config differs from the one this run started with; "
                                       f"resume with the same config and --set values, or start a new --out")
                 self._remove_temp_files()
@@ -288,6 +288,11 @@ class RunDir:
             raise IntegrityError(f"{path}: expected a JSON object, found {type(data).__name__}; delete it and "
                                  f"resume to write it again")
         return data
+
+
+def same_config(saved_text: str, config_text: str) -> bool:
+    """Whether a run or training started with `saved_text` (its config.yaml) may continue under `config_text`."""
+    return _without_executor(saved_text) == _without_executor(config_text)
 
 
 def _without_executor(config_text: str) -> object:
