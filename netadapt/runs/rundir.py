@@ -292,18 +292,18 @@ class RunDir:
 
 def same_config(saved_text: str, config_text: str) -> bool:
     """Whether a run or training started with `saved_text` (its config.yaml) may continue under `config_text`."""
-    return _without_executor(saved_text) == _without_executor(config_text)
+    return _as_compared(saved_text) == _as_compared(config_text)
 
 
-def _without_executor(config_text: str) -> object:
-    """A run's config as compared on resume: where the proposals run (`executor:`) may change between sessions,
-    e.g. a run started on one machine continues on a Ray cluster; everything that decides the result may not.
-    Keys added to the config since the run started take their defaults, which keep the earlier behaviour."""
+def _as_compared(config_text: str) -> object:
+    """A run's config as compared on resume. Keys added to the config since the run started take their defaults,
+    which keep the earlier behaviour; where the proposals run (`executor:`) may change between sessions, e.g. a run
+    started on one machine continues on a Ray cluster; everything that decides the result may not."""
     raw = yaml.safe_load(config_text)
     try:
-        raw = to_dict(config_from_dict(raw))
+        compared = to_dict(config_from_dict(raw))
     except ConfigError:
-        pass  # not a config this version reads: compared as written, so it differs
-    if isinstance(raw, dict):
-        raw.pop("executor", None)
-    return raw
+        compared = raw  # not a config this version reads: compared as written, so it differs from any it reads
+    if isinstance(compared, dict):
+        compared.pop("executor", None)
+    return compared
