@@ -1,6 +1,7 @@
 """The FastDepth family: the paper's complexity figures, output shapes, widths and checkpoints."""
 
 import itertools
+from pathlib import Path
 
 import pytest
 import torch
@@ -11,7 +12,7 @@ from netadapt import create_model, list_models
 from netadapt.complexity import count_complexity
 from netadapt.errors import ConfigError, ModelError
 from netadapt.runs.checkpoint import load_checkpoint_into, save_checkpoint
-from netadapt.runs.config import config_from_dict, to_dict
+from netadapt.runs.config import config_from_dict, load_config
 
 PAPER_PRUNED = [16, 56, 88, 120, 144, 256, 408, 376, 272, 288, 296, 328, 480, 512, 200, 256, 120, 56, 16]
 
@@ -212,9 +213,9 @@ REFERENCE_24K_SHA256 = "644036d03ccccd29aeef0e1b08e90c9a82e871bd41e7eed18ed1a797
 
 
 def test_the_24000_step_reference_is_the_documented_file_and_loads_into_the_flagship_model():
-    (flagship,) = shipped_reference_configs(REFERENCE, REFERENCE_SHA256, ("fastdepth",))
     shipped_reference_configs(REFERENCE_24K, REFERENCE_24K_SHA256, ())
-    raw = to_dict(flagship)
-    longer = config_from_dict({**raw, "model": {**raw["model"], "checkpoint": REFERENCE_24K}})
+    experiment = Path(__file__).parent.parent / "experiments" / "fastdepth.yaml"
+    flagship = load_config(experiment)
+    longer = load_config(experiment, [f"model.checkpoint={REFERENCE_24K}"])
     trained_on = create_model(longer).state_dict()  # loads: widths and keys fit
     assert not torch.equal(trained_on["decoder.6.weight"], create_model(flagship).state_dict()["decoder.6.weight"])
