@@ -67,7 +67,7 @@ def main() -> None:
     parser.add_argument("--budget", type=float, default=None, help="fraction of the reference; default the run's")
     parser.add_argument("--sittings", type=int, default=5)
     parser.add_argument("--rounds", type=int, default=10)
-    parser.add_argument("--repeats", type=int, default=200, help="timed calls per network and round")
+    parser.add_argument("--repeats", type=int, default=200, help="timed calls per network, over all rounds")
     parser.add_argument("--max-wait", type=float, default=1800.0, help="seconds to wait for a quiet machine")
     parser.add_argument("--out", default="benchmarks/results/budget_path.json")
     args = parser.parse_args()

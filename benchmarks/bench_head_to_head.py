@@ -325,7 +325,7 @@ def main() -> None:
     parser.add_argument("--keep", type=float, nargs="*", default=[0.9, 0.8, 0.7, 0.6, 0.5],
                         help="keep ratios of the global L2 curve (none: no curve)")
     parser.add_argument("--intermediate", type=int, nargs="*", default=[9, 19, 29])
-    parser.add_argument("--repeats", type=int, default=100, help="timed ONNX Runtime calls per model and round")
+    parser.add_argument("--repeats", type=int, default=100, help="timed ONNX Runtime calls per model, over all rounds")
     parser.add_argument("--rounds", type=int, default=5)
     parser.add_argument("--max-wait", type=float, default=1800.0, help="seconds to wait for a quiet machine")
     parser.add_argument("--reference-control", action="store_true",

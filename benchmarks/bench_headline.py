@@ -85,7 +85,7 @@ def paper_widths(model, example, cfg) -> dict[str, int] | None:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("run_dir")
-    parser.add_argument("--repeats", type=int, default=100, help="timed ONNX Runtime calls per model and round")
+    parser.add_argument("--repeats", type=int, default=100, help="timed ONNX Runtime calls per model, over all rounds")
     parser.add_argument("--rounds", type=int, default=5)
     parser.add_argument("--out", default=None)
     args = parser.parse_args()

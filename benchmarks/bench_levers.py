@@ -116,7 +116,7 @@ def main() -> None:
     parser.add_argument("--variants", nargs="+", default=list(VARIANTS), choices=list(VARIANTS))
     parser.add_argument("--work", default="runs/levers", help="one run directory per variant (resumed)")
     parser.add_argument("--rounds", type=int, default=10, help="timing rounds, all networks interleaved")
-    parser.add_argument("--repeats", type=int, default=200, help="timed ONNX Runtime calls per network and round")
+    parser.add_argument("--repeats", type=int, default=200, help="timed ONNX Runtime calls per network over all rounds")
     parser.add_argument("--finetune-seeds", type=int, default=1,
                         help="long-term fine-tunes per variant's final network, the run's own included")
     parser.add_argument("--max-wait", type=float, default=600.0, help="seconds to wait for a quiet machine")

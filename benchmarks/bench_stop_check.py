@@ -7,8 +7,9 @@ A run with `resource.confirm: stop` stops when the table prices its network with
 timing it paired with the reference, agrees (netadapt.latency.paired). This asks that question again, `--trials`
 times per network and block length, each time with a fresh sampler under the run's rule (confidence, min and max
 rounds) and `--round-calls` calls per block; then one long interleaved measurement of all the networks (ONNX
-Runtime, `--rounds` x `--repeats` calls each) gives the share the checks estimate. The networks are rebuilt from the
-run's history.csv widths, cut by L2 norm from its reference (weights do not change a network's latency).
+Runtime, `--repeats` calls each over `--rounds` rounds) gives the share the checks estimate. The networks are
+rebuilt from the run's history.csv widths, cut by L2 norm from its reference (weights do not change a network's
+latency).
 
 Prints a table (per network and block length: the checks' shares, how many said "within", how many of those were
 resolved) and writes the JSON given by --out.
@@ -56,7 +57,7 @@ def main() -> None:
     parser.add_argument("--round-calls", type=int, nargs="+", default=None,
                         help="calls per block; default the run's resource.round_calls")
     parser.add_argument("--rounds", type=int, default=15, help="rounds of the long interleaved measurement")
-    parser.add_argument("--repeats", type=int, default=200, help="calls per network and round of that measurement")
+    parser.add_argument("--repeats", type=int, default=200, help="calls per network in that measurement")
     parser.add_argument("--max-wait", type=float, default=1800.0, help="seconds to wait for a quiet machine")
     parser.add_argument("--out", default="benchmarks/results/stop_check.json")
     args = parser.parse_args()
