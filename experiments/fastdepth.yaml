@@ -1,7 +1,9 @@
 # FastDepth (Wofk et al., ICRA 2019) pruned with NetAdapt for this machine's CPU under ONNX Runtime, on the
-# paper's schedule: MobileNet encoder, depthwise NNConv5 decoder, additive skips, 224x224, the shipped reference
-# network (experiments/references/fastdepth.pt, recipe beside it), the CPU latency-table oracle, budget half the
-# initial latency, reductions of 2.5% of it decaying by 0.96 per iteration, then a long-term fine-tune.
+# paper's schedule: MobileNet encoder, depthwise NNConv5 decoder, additive skips, 224x224, the shipped 24,000-step
+# reference network (experiments/references/fastdepth-24k.pt, recipe beside it), the CPU latency-table oracle,
+# budget half the initial latency, reductions of 2.5% of it decaying by 0.96 per iteration, then a long-term
+# fine-tune. No group is cut below 35% of its reference width (min_keep): the plain search's deepest cuts lost
+# most (docs/flagship.md).
 # What makes it fit two hours on a 2-core CPU (docs/flagship.md): each iteration screens every proposal after
 # BatchNorm re-estimation and fine-tunes the best 3 for 20 steps, distilling from the parent network. The screen
 # is corrected by what fine-tuning recovered for the same group before (screen_recovery), and one more proposal
@@ -19,7 +21,7 @@ model:
   decoder: nnconv5
   depthwise: true
   skip: add
-  checkpoint: experiments/references/fastdepth.pt
+  checkpoint: experiments/references/fastdepth-24k.pt
 data:
   name: synthetic
   train_samples: 50000
@@ -39,6 +41,7 @@ resource:
 netadapt:
   granularity: 8
   min_channels: 8
+  min_keep: 0.35
   initial_reduction: 0.025
   decay: 0.96
   max_iterations: 60

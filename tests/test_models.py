@@ -201,10 +201,9 @@ REFERENCE = "experiments/references/fastdepth.pt"
 REFERENCE_SHA256 = "50c39b679c9fd6753576cdbf42298476d215849d0a96fcc620482498485513cb"  # docs/training.md
 
 
-def test_the_shipped_reference_is_the_documented_file_and_every_fastdepth_experiment_starts_from_it():
-    flagship, _, _ = shipped_reference_configs(REFERENCE, REFERENCE_SHA256, ("fastdepth", "fastdepth-mid",
-                                                                             "fastdepth-quick"))
-    net = create_model(flagship)  # loads: widths and keys fit
+def test_the_shipped_reference_is_the_documented_file_and_the_mid_and_quick_experiments_start_from_it():
+    mid, _ = shipped_reference_configs(REFERENCE, REFERENCE_SHA256, ("fastdepth-mid", "fastdepth-quick"))
+    net = create_model(mid)  # loads: widths and keys fit
     assert sum(p.numel() for p in net.parameters()) == pytest.approx(3.93e6, rel=0.01)
 
 
@@ -212,10 +211,10 @@ REFERENCE_24K = "experiments/references/fastdepth-24k.pt"
 REFERENCE_24K_SHA256 = "644036d03ccccd29aeef0e1b08e90c9a82e871bd41e7eed18ed1a79718c4b368"  # docs/training.md
 
 
-def test_the_24000_step_reference_is_the_documented_file_and_loads_into_the_flagship_model():
-    shipped_reference_configs(REFERENCE_24K, REFERENCE_24K_SHA256, ())
+def test_the_flagship_starts_from_the_24000_step_reference_with_a_floor_per_group():
+    flagship, = shipped_reference_configs(REFERENCE_24K, REFERENCE_24K_SHA256, ("fastdepth",))
+    assert flagship.netadapt.min_keep == 0.35
     experiment = Path(__file__).parent.parent / "experiments" / "fastdepth.yaml"
-    flagship = load_config(experiment)
-    longer = load_config(experiment, [f"model.checkpoint={REFERENCE_24K}"])
-    trained_on = create_model(longer).state_dict()  # loads: widths and keys fit
-    assert not torch.equal(trained_on["decoder.6.weight"], create_model(flagship).state_dict()["decoder.6.weight"])
+    shorter = load_config(experiment, [f"model.checkpoint={REFERENCE}"])
+    trained_on = create_model(flagship).state_dict()  # loads: widths and keys fit
+    assert not torch.equal(trained_on["decoder.6.weight"], create_model(shorter).state_dict()["decoder.6.weight"])
