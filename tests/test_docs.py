@@ -55,3 +55,38 @@ def test_every_import_in_the_docs_resolves(monkeypatch):
             broken += [f"{os.path.basename(page)}: from {module} import {n.strip()}"
                        for n in names.split(",") if not hasattr(loaded, n.strip())]
     assert not broken, f"imports in the docs that no longer resolve: {broken}"
+
+
+def _anchors(path):
+    """The anchors a markdown renderer gives a page's headings: lower case, punctuation dropped, spaces to hyphens,
+    a repeated heading numbered."""
+    import re
+
+    text = re.sub(r"```.*?```", "", open(path, encoding="utf-8").read(), flags=re.S)
+    found, seen = set(), {}
+    for heading in re.findall(r"^#+ (.+)$", text, re.MULTILINE):
+        slug = re.sub(r"[^\w\- ]", "", heading.strip().lower()).replace(" ", "-")
+        found.add(f"{slug}-{seen[slug]}" if slug in seen else slug)
+        seen[slug] = seen.get(slug, 0) + 1
+    return found
+
+
+def test_every_link_in_the_docs_resolves():
+    import glob
+    import re
+
+    root = os.path.join(DOCS, "..")
+    pages = glob.glob(os.path.join(DOCS, "*.md")) + [os.path.join(root, "README.md"),
+                                                      os.path.join(root, "benchmarks", "README.md")]
+    broken = []
+    for page in pages:
+        for target in re.findall(r"\]\(([^)\s]+)\)", open(page, encoding="utf-8").read()):
+            if re.match(r"[a-z]+:", target):
+                continue  # a web address
+            name, _, anchor = target.partition("#")
+            dest = os.path.normpath(os.path.join(os.path.dirname(page), name)) if name else page
+            if not os.path.exists(dest):
+                broken.append(f"{os.path.basename(page)}: {target} (no such file)")
+            elif anchor and dest.endswith(".md") and anchor not in _anchors(dest):
+                broken.append(f"{os.path.basename(page)}: {target} (no such heading)")
+    assert not broken, f"links in the docs that lead nowhere: {broken}"
