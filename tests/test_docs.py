@@ -40,12 +40,19 @@ def test_every_cli_command_is_documented():
     assert not missing, f"undocumented commands: {missing}"
 
 
-def test_every_import_in_the_docs_resolves(monkeypatch):
+def _pages(*more):
+    """docs/*.md and README.md, and any `more` pages named from the repository root."""
     import glob
+
+    root = os.path.join(DOCS, "..")
+    return glob.glob(os.path.join(DOCS, "*.md")) + [os.path.join(root, p) for p in ("README.md", *more)]
+
+
+def test_every_import_in_the_docs_resolves(monkeypatch):
     import importlib
     import re
 
-    pages = glob.glob(os.path.join(DOCS, "*.md")) + [os.path.join(DOCS, "..", "README.md")]
+    pages = _pages()
     pattern = re.compile(r"^\s*from (netadapt[\w.]*|bench_\w+) import ([\w, ]+)$", re.MULTILINE)
     monkeypatch.syspath_prepend(os.path.join(DOCS, "..", "benchmarks"))
     broken = []
@@ -72,14 +79,10 @@ def _anchors(path):
 
 
 def test_every_link_in_the_docs_resolves():
-    import glob
     import re
 
-    root = os.path.join(DOCS, "..")
-    pages = glob.glob(os.path.join(DOCS, "*.md")) + [os.path.join(root, "README.md"),
-                                                      os.path.join(root, "benchmarks", "README.md")]
     broken = []
-    for page in pages:
+    for page in _pages(os.path.join("benchmarks", "README.md")):
         for target in re.findall(r"\]\(([^)\s]+)\)", open(page, encoding="utf-8").read()):
             if re.match(r"[a-z]+:", target):
                 continue  # a web address
