@@ -276,9 +276,30 @@ def verdict(rows: list[dict], metric: str) -> dict:
         lines.append(f"at NetAdapt's measured {final['latency_ms']:.2f} ms the curves read "
                      + ", ".join(f"{f} {v:.4f}" for f, v in read.items())
                      + f": margin {curve_margin:+.4f} over the best")
+    others = against_curves(rows, metric)
+    for name, o in others.items():
+        read_there = {f: v for f, v in o["curves"].items() if v is not None}
+        lines.append(f"{name} at {o['latency_ms']:.2f} ms: " + (
+            ", ".join(f"{f} {v:.4f}" for f, v in read_there.items()) + f": margin {o['margin']:+.4f} over the best"
+            if read_there else "outside both curves"))
     return {"speedup": speedup, "lost": lost, "lost_at_equal_training": lost_at_equal_training,
             "best_baseline": best["name"], "margin": margin, "spread": spread,
-            "curves_at_measured_latency": curves, "curve_margin": curve_margin, "checks": checks, "lines": lines}
+            "curves_at_measured_latency": curves, "curve_margin": curve_margin, "others_against_curves": others,
+            "checks": checks, "lines": lines}
+
+
+def against_curves(rows: list[dict], metric: str) -> dict[str, dict]:
+    """NetAdapt's intermediate networks and the published shape, each against the baseline curves read at its own
+    measured latency: where along the way the search's networks stand."""
+    out = {}
+    for r in rows:
+        if r["family"] not in ("netadapt", "published") or r["name"] == "NetAdapt final":
+            continue
+        curves = {family: curve_at(rows, family, r["latency_ms"], metric) for family in ("uniform", "global_l2")}
+        read = [v for v in curves.values() if v is not None]
+        out[r["name"]] = {"latency_ms": r["latency_ms"], "curves": curves,
+                          "margin": r[f"test_{metric}"] - max(read) if read else None}
+    return out
 
 
 def plot(rows: list[dict], metric: str, out: Path) -> None:
