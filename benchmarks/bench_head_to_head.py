@@ -259,9 +259,8 @@ def verdict(rows: list[dict], metric: str) -> dict:
     best = max(at_latency, key=lambda r: r[f"test_{metric}"])
     margin = final[f"test_{metric}"] - best[f"test_{metric}"]
     spread = max(final[f"test_{metric}_sd"], best[f"test_{metric}_sd"])
-    curves = {family: curve_at(rows, family, final["latency_ms"], metric) for family in ("uniform", "global_l2")}
+    curves, curve_margin = read_curves(rows, final, metric)
     read = {f: v for f, v in curves.items() if v is not None}
-    curve_margin = final[f"test_{metric}"] - max(read.values()) if read else None
     checks.update({"margin >= 0.01": margin >= 0.01, "margin > 2 x spread": margin > 2 * spread})
     lines = [f"speedup {speedup:.2f}x, {metric} lost {lost:+.4f}; best baseline at NetAdapt's latency: {best['name']} "
              f"({best['latency_ms']:.2f} ms), margin {margin:+.4f}, larger seed spread {spread:.4f}"]
@@ -295,11 +294,17 @@ def against_curves(rows: list[dict], metric: str) -> dict[str, dict]:
     for r in rows:
         if r["family"] not in ("netadapt", "published") or r["name"] == "NetAdapt final":
             continue
-        curves = {family: curve_at(rows, family, r["latency_ms"], metric) for family in ("uniform", "global_l2")}
-        read = [v for v in curves.values() if v is not None]
-        out[r["name"]] = {"latency_ms": r["latency_ms"], "curves": curves,
-                          "margin": r[f"test_{metric}"] - max(read) if read else None}
+        curves, margin = read_curves(rows, r, metric)
+        out[r["name"]] = {"latency_ms": r["latency_ms"], "curves": curves, "margin": margin}
     return out
+
+
+def read_curves(rows: list[dict], network: dict, metric: str) -> tuple[dict, float | None]:
+    """Each baseline curve read at the network's measured latency (None outside it), and the network's margin over
+    the best reading (None where neither curve reaches)."""
+    curves = {family: curve_at(rows, family, network["latency_ms"], metric) for family in ("uniform", "global_l2")}
+    read = [v for v in curves.values() if v is not None]
+    return curves, (network[f"test_{metric}"] - max(read) if read else None)
 
 
 def plot(rows: list[dict], metric: str, out: Path) -> None:
