@@ -260,7 +260,6 @@ def verdict(rows: list[dict], metric: str) -> dict:
     margin = final[f"test_{metric}"] - best[f"test_{metric}"]
     spread = max(final[f"test_{metric}_sd"], best[f"test_{metric}_sd"])
     curves, curve_margin = read_curves(rows, final, metric)
-    read = {f: v for f, v in curves.items() if v is not None}
     checks.update({"margin >= 0.01": margin >= 0.01, "margin > 2 x spread": margin > 2 * spread})
     lines = [f"speedup {speedup:.2f}x, {metric} lost {lost:+.4f}; best baseline at NetAdapt's latency: {best['name']} "
              f"({best['latency_ms']:.2f} ms), margin {margin:+.4f}, larger seed spread {spread:.4f}"]
@@ -273,14 +272,11 @@ def verdict(rows: list[dict], metric: str) -> dict:
                      f"{lost_at_equal_training:+.4f}")
     if curve_margin is not None:
         lines.append(f"at NetAdapt's measured {final['latency_ms']:.2f} ms the curves read "
-                     + ", ".join(f"{f} {v:.4f}" for f, v in read.items())
-                     + f": margin {curve_margin:+.4f} over the best")
+                     + _reading(curves, curve_margin))
     others = against_curves(rows, metric)
     for name, o in others.items():
-        read_there = {f: v for f, v in o["curves"].items() if v is not None}
-        lines.append(f"{name} at {o['latency_ms']:.2f} ms: " + (
-            ", ".join(f"{f} {v:.4f}" for f, v in read_there.items()) + f": margin {o['margin']:+.4f} over the best"
-            if read_there else "outside both curves"))
+        lines.append(f"{name} at {o['latency_ms']:.2f} ms: "
+                     + (_reading(o["curves"], o["margin"]) if o["margin"] is not None else "outside both curves"))
     return {"speedup": speedup, "lost": lost, "lost_at_equal_training": lost_at_equal_training,
             "best_baseline": best["name"], "margin": margin, "spread": spread,
             "curves_at_measured_latency": curves, "curve_margin": curve_margin, "others_against_curves": others,
@@ -305,6 +301,12 @@ def read_curves(rows: list[dict], network: dict, metric: str) -> tuple[dict, flo
     curves = {family: curve_at(rows, family, network["latency_ms"], metric) for family in ("uniform", "global_l2")}
     read = [v for v in curves.values() if v is not None]
     return curves, (network[f"test_{metric}"] - max(read) if read else None)
+
+
+def _reading(curves: dict, margin: float) -> str:
+    """'uniform 0.8648, global_l2 0.8636: margin -0.0023 over the best': the curves that reach, and the margin."""
+    read = ", ".join(f"{f} {v:.4f}" for f, v in curves.items() if v is not None)
+    return f"{read}: margin {margin:+.4f} over the best"
 
 
 def plot(rows: list[dict], metric: str, out: Path) -> None:
