@@ -161,11 +161,12 @@ def fine_tuned(work: Path, c: Candidate, seed: int, cfg, task, reference, recipe
 
 
 def _same_network(c: Candidate, widths: list[int], row: dict, reference, example, na) -> bool:
-    """Whether an earlier row's network has the candidate's `widths`: a baseline rebuilt from its knob, NetAdapt's
-    and the reference's by their recorded widths (the caller has checked that the row is of this run)."""
+    """Whether an earlier row's network has the candidate's `widths`: a baseline rebuilt from its knob, NetAdapt's,
+    the published shape's and the reference's by their recorded widths (the caller has checked that the row is of
+    this run, or of this reference)."""
     if row["family"] != c.family or row["name"] != c.name and c.family not in ("uniform", "global_l2"):
         return False
-    if c.family in ("netadapt", "reference_ft"):
+    if c.family in ("netadapt", "reference_ft", "published"):
         return widths == list(row["widths"].values())
     if c.family not in ("uniform", "global_l2") or row["knob"] is None:
         return False

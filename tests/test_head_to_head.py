@@ -52,3 +52,14 @@ def test_verdict_reads_the_curves_at_the_final_and_at_every_other_searched_netwo
                                                 "margin": None}
     assert "NetAdapt iter 19 at 8.50 ms: global_l2 0.8700: margin +0.0020 over the best" in result["lines"]
     assert "published pruned shape at 10.00 ms: outside both curves" in result["lines"]
+
+
+def test_the_published_shape_is_reused_by_its_recorded_widths(bench):
+    import torch
+
+    published = bench.Candidate("published pruned shape", "published", None, 1, torch.nn.Identity())
+    recorded = {"name": "published pruned shape", "family": "published", "knob": None,
+                "widths": {"encoder.0": 16, "decoder.5": 16}}
+    assert bench._same_network(published, [16, 16], recorded, None, None, None)
+    assert not bench._same_network(published, [16, 24], recorded, None, None, None)
+    assert not bench._same_network(published, [16, 16], {**recorded, "family": "netadapt"}, None, None, None)
