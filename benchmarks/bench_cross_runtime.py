@@ -21,11 +21,8 @@ import sys
 import tempfile
 from pathlib import Path
 
-sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-
-from quiet import busy_fraction, wait_until_quiet  # noqa: E402
-
-from netadapt.io import atomic_path, write_json_atomic, write_text_atomic  # noqa: E402
+from netadapt.io import atomic_path, write_json_atomic, write_text_atomic
+from netadapt.latency.quiet import busy_fraction, wait_until_quiet
 
 RESULTS = Path(os.path.dirname(os.path.abspath(__file__))) / "results"
 

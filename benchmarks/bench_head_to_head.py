@@ -33,51 +33,37 @@ import copy
 import dataclasses
 import json
 import statistics
-import sys
 import time
 from pathlib import Path
 
 import torch
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
+from netadapt.app.plots import load_run_models
+from netadapt.io import write_json_atomic
+from netadapt.latency.quiet import wait_until_quiet
+from netadapt.oracles import create_oracle
+from netadapt.oracles.latency import LatencyOracle
+from netadapt.plugins.tasks import create_task
+from netadapt.pruning.baselines import global_l2_pruned, largest_fitting
+from netadapt.pruning.comparison import Candidate, fine_tuned, netadapt_network
+from netadapt.pruning.groups import channel_groups, pruned_to_widths
+from netadapt.pruning.uniform import uniformly_pruned
+from netadapt.runs.config import load_config
+from netadapt.runs.rundir import read_rows
 
-from bench_headline import global_l2_widths, largest_fitting, paper_widths  # noqa: E402
-from quiet import wait_until_quiet  # noqa: E402
-
-from netadapt.app.plots import load_run_models  # noqa: E402
-from netadapt.io import write_json_atomic  # noqa: E402
-from netadapt.oracles import create_oracle  # noqa: E402
-from netadapt.oracles.latency import LatencyOracle  # noqa: E402
-from netadapt.plugins.tasks import create_task  # noqa: E402
-from netadapt.pruning.checkpointed import checkpointed_finetune  # noqa: E402
-from netadapt.pruning.engine import restore_pruned  # noqa: E402
-from netadapt.pruning.groups import channel_groups, pruned_to_widths  # noqa: E402
-from netadapt.pruning.uniform import uniformly_pruned  # noqa: E402
-from netadapt.runs.checkpoint import read_checkpoint  # noqa: E402
-from netadapt.runs.rundir import read_rows  # noqa: E402
+PAPER_PRUNED = "experiments/fastdepth-paper-pruned.yaml"
 
 
-@dataclasses.dataclass(frozen=True)
-class Candidate:
-    name: str
-    family: str  # reference | reference_ft | netadapt | uniform | global_l2 | published
-    knob: float | None  # the width factor, keep ratio or iteration
-    seeds: int
-    start: torch.nn.Module = dataclasses.field(repr=False)
-
-
-def netadapt_network(run_dir: Path, reference, iteration: int, example) -> torch.nn.Module:
-    """The pruned network after `iteration`, with its short-term-fine-tuned weights, before any long-term one."""
-    return iteration_network(run_dir / "checkpoints", reference, iteration, example)
-
-
-def iteration_network(checkpoints: Path, reference, iteration: int, example) -> torch.nn.Module:
-    """The network of CHECKPOINTS/iter-NNNN.pt (a run's, or one rebuilt by replay_iterations.py); a float16 copy
-    is cast to the reference's float32 by load_state_dict."""
-    payload = read_checkpoint(checkpoints / f"iter-{iteration:04d}.pt")
-    model = restore_pruned(reference, payload["extra"]["prune_history"], example)
-    model.load_state_dict(payload["state_dict"])
-    return model
+def paper_widths(model, example) -> dict[str, int] | None:
+    """The published pruned FastDepth widths as group widths, if the run prunes the same FastDepth shape."""
+    if not Path(PAPER_PRUNED).is_file() or getattr(model, "width_layers", None) is None:
+        return None
+    widths = load_config(PAPER_PRUNED).model.widths
+    labels = [label for label, _ in model.width_layers()]
+    if len(labels) != len(widths):
+        return None
+    by_label = dict(zip(labels, widths))
+    return {g.name: by_label[g.name.split("+")[0]] for g in channel_groups(model, example)}
 
 
 def candidates(run_dir: Path, cfg, reference, args) -> list[Candidate]:
@@ -93,8 +79,7 @@ def candidates(run_dir: Path, cfg, reference, args) -> list[Candidate]:
         return uniformly_pruned(reference, example, s, na.granularity, na.min_channels)
 
     def global_l2(k):
-        widths = global_l2_widths(reference, example, k, na.granularity, na.min_channels)
-        return pruned_to_widths(reference, example, widths)
+        return global_l2_pruned(reference, example, k, na.granularity, na.min_channels)
 
     # The networks that decide the verdict first, so that a benchmark stopped early has them; the baselines before
     # NetAdapt's own seeds, whose spread has been the smaller.
@@ -115,49 +100,11 @@ def candidates(run_dir: Path, cfg, reference, args) -> list[Candidate]:
         out.append(Candidate(f"uniform x{s:.2f}", "uniform", s, 1, uniform(s)))
     for k in args.keep:
         out.append(Candidate(f"global L2 keep {k:.0%}", "global_l2", k, 1, global_l2(k)))
-    paper = paper_widths(reference, example, cfg)
+    paper = paper_widths(reference, example)
     if paper is not None:
         published = pruned_to_widths(reference, example, paper)
         out.append(Candidate("published pruned shape", "published", None, 1, published))
     return out
-
-
-def fine_tuned(work: Path, c: Candidate, seed: int, cfg, task, reference, recipe,
-               run_dir: Path | None = None) -> torch.nn.Module:
-    """The candidate after the common long-term fine-tune with `seed`, from DIR if an earlier call made it. NetAdapt's
-    final network with seed 0 under the run's own long-term recipe is the run's final.pt: the run fine-tuned the same
-    network with the same recipe and seed."""
-    model = copy.deepcopy(c.start)
-    if c.family == "reference":
-        return model
-    if (c.name == "NetAdapt final" and seed == 0 and recipe == cfg.netadapt.long_term and run_dir is not None
-            and (run_dir / "final.pt").is_file()):
-        model.load_state_dict(read_checkpoint(run_dir / "final.pt")["state_dict"])
-        print(f"{c.name} s0: the run's own long-term fine-tune ({recipe.steps} steps, the same recipe and seed), "
-              f"from {run_dir / 'final.pt'}")
-        return model
-    # A distillation weight other than the run's gets its own file; the run's keeps the name it always had.
-    tag = "" if recipe.distill == cfg.netadapt.long_term.distill else f"-distill{recipe.distill:g}"
-    path = work / f"{c.name.replace(' ', '_').replace('%', 'pct')}-steps{recipe.steps}{tag}-seed{seed}.pt"
-    if path.is_file():
-        payload = read_checkpoint(path)
-        if payload["extra"].get("steps") != recipe.steps:
-            raise SystemExit(f"{path}: fine-tuned for {payload['extra'].get('steps')} steps, not {recipe.steps}; "
-                             "delete it or use another --work folder")
-        made = payload["extra"].get("distill", cfg.netadapt.long_term.distill)
-        if made != recipe.distill:
-            raise SystemExit(f"{path}: fine-tuned with distill {made}, not {recipe.distill}; "
-                             "delete it or use another --work folder")
-        model.load_state_dict(payload["state_dict"])
-        return model
-    # Its state is saved every few hundred steps beside `path`: a killed benchmark continues the fine-tune.
-    started = checkpointed_finetune(model, task, recipe, path, cfg.model, seed=cfg.seed + 1 + 1000 * seed,
-                                    extra={"candidate": c.name, "seed": seed, "steps": recipe.steps,
-                                           "distill": recipe.distill},
-                                    progress=True, desc=f"{c.name[:24]} s{seed}", teacher=reference)
-    if started:
-        print(f"{c.name} s{seed}: continued from step {started}")
-    return model
 
 
 def _same_network(c: Candidate, widths: list[int], row: dict, reference, example, na) -> bool:
@@ -173,8 +120,7 @@ def _same_network(c: Candidate, widths: list[int], row: dict, reference, example
     if c.family == "uniform":
         other = uniformly_pruned(reference, example, row["knob"], na.granularity, na.min_channels)
     else:
-        other = pruned_to_widths(reference, example,
-                                 global_l2_widths(reference, example, row["knob"], na.granularity, na.min_channels))
+        other = global_l2_pruned(reference, example, row["knob"], na.granularity, na.min_channels)
     return widths == [g.width for g in channel_groups(other, example)]
 
 

@@ -1,10 +1,10 @@
 """Resident memory of a long NetAdapt run, sampled after every iteration, and the temp files it leaves.
 
 Usage: python benchmarks/bench_memory.py [--iterations 250] [--width 64] [--step 0.004] [--oracle macs|latency]
-A small encoder-decoder (tests/toys.py) is pruned one channel at a time (granularity 1, steps of `--step` of the
-initial MACs), so a run has many iterations; resident memory (VmRSS, from /proc/self/statm) and the number of
-live Python objects are read after each iteration's history row is written. Each variant runs in its own
-process, one after the other, on one thread:
+A small encoder-decoder (three channel groups, defined here) is pruned one channel at a time (granularity 1,
+steps of `--step` of the initial MACs), so a run has many iterations; resident memory (VmRSS, from
+/proc/self/statm) and the number of live Python objects are read after each iteration's history row is written.
+Each variant runs in its own process, one after the other, on one thread:
   netadapt           as installed: importing netadapt bounds oneDNN's primitive cache at 512 entries, and the
                      engine hands freed heap pages back to the system after every iteration
   onednn-cache-1024  oneDNN's own default capacity (ONEDNN_PRIMITIVE_CACHE_CAPACITY=1024), heap trimmed
@@ -29,9 +29,11 @@ import tempfile
 import time
 from pathlib import Path
 
+import torch
+from torch import nn
+
 from netadapt.io import write_json_atomic
 
-ROOT = Path(__file__).resolve().parents[1]
 RESULTS = Path(__file__).resolve().parent / "results"
 VARIANTS = {"netadapt": {}, "onednn-cache-1024": {"ONEDNN_PRIMITIVE_CACHE_CAPACITY": "1024"}, "no-trim": {},
             "onednn-cache-0": {"ONEDNN_PRIMITIVE_CACHE_CAPACITY": "0"}, "no-onednn": {}}
@@ -42,13 +44,53 @@ def rss_mb() -> float:
         return int(fh.read().split()[1]) * os.sysconf("SC_PAGE_SIZE") / 2**20
 
 
+class TinyEncoderDecoder(nn.Module):
+    """Two encoder convs, an additive skip, a decoder conv and a 1-channel head: three channel groups."""
+
+    def __init__(self, width: int):
+        super().__init__()
+        self.enc1 = nn.Sequential(nn.Conv2d(3, width, 3, padding=1, bias=False), nn.BatchNorm2d(width), nn.ReLU())
+        self.enc2 = nn.Sequential(nn.Conv2d(width, 2 * width, 3, stride=2, padding=1, bias=False),
+                                  nn.BatchNorm2d(2 * width), nn.ReLU())
+        self.dec1 = nn.Sequential(nn.Conv2d(2 * width, width, 3, padding=1, bias=False), nn.BatchNorm2d(width),
+                                  nn.ReLU(), nn.Upsample(scale_factor=2, mode="nearest"))
+        self.head = nn.Conv2d(width, 1, 1)
+
+    def forward(self, x):
+        skip = self.enc1(x)
+        return self.head(self.dec1(self.enc2(skip)) + skip)
+
+
+class ToyTask:
+    """Regression of the inputs' smoothed channel mean; `score` is 1 - MAE."""
+
+    metric = "score"
+    higher_is_better = {"score": True, "mae": False}
+
+    def __init__(self):
+        self.data = {}
+        for split, (n, seed) in {"train": (64, 0), "val": (16, 1), "test": (16, 2)}.items():
+            x = torch.rand(n, 3, 16, 16, generator=torch.Generator().manual_seed(seed))
+            self.data[split] = torch.utils.data.TensorDataset(x, x.mean(1, keepdim=True) * 2 + 0.5)
+
+    def dataset(self, split):
+        return self.data[split]
+
+    def loss(self, output, target):
+        return (output - target).abs().mean()
+
+    @torch.no_grad()
+    def evaluate(self, model, split, device="cpu", batch_size=8):
+        was = model.training
+        model.eval()
+        x, y = self.data[split].tensors
+        mae = float((model(x.to(device)) - y.to(device)).abs().mean())
+        model.train(was)
+        return {"score": 1 - mae, "mae": mae}
+
+
 def run_variant(args: argparse.Namespace) -> dict:
     """One NetAdapt run in this process; the samples and what it left behind."""
-    sys.path.insert(0, str(ROOT))
-    sys.path.insert(0, str(ROOT / "tests"))
-    import torch
-    from toys import TinyEncoderDecoder, ToyTask
-
     import netadapt.pruning.engine
     from netadapt.oracles import create_oracle
     from netadapt.pruning.engine import NetAdapt

@@ -18,23 +18,20 @@ from __future__ import annotations
 import argparse
 import os
 import statistics
-import sys
 import time
 
 import torch
 
-sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-from quiet import _cpu_times, _tree_ticks, wait_until_quiet  # noqa: E402
-
-from netadapt import create_model  # noqa: E402
-from netadapt.io import write_json_atomic  # noqa: E402
-from netadapt.oracles import create_oracle  # noqa: E402
-from netadapt.pruning.executors import SequentialExecutor  # noqa: E402
-from netadapt.pruning.groups import channel_groups  # noqa: E402
-from netadapt.pruning.proposal import IterationContext, Proposal, ProposalJob, evaluate_proposal  # noqa: E402
-from netadapt.pruning.search import search_width  # noqa: E402
-from netadapt.runs.config import ExecutorConfig, load_config  # noqa: E402
-from netadapt.tasks import create_task  # noqa: E402
+from netadapt import create_model
+from netadapt.io import write_json_atomic
+from netadapt.latency.quiet import cpu_times, tree_ticks, wait_until_quiet
+from netadapt.oracles import create_oracle
+from netadapt.pruning.executors import SequentialExecutor
+from netadapt.pruning.groups import channel_groups
+from netadapt.pruning.proposal import IterationContext, Proposal, ProposalJob, evaluate_proposal
+from netadapt.pruning.search import search_width
+from netadapt.runs.config import ExecutorConfig, load_config
+from netadapt.tasks import create_task
 
 
 def first_iteration_jobs(cfg, model, limit: int | None) -> list[ProposalJob]:
@@ -55,15 +52,15 @@ def first_iteration_jobs(cfg, model, limit: int | None) -> list[ProposalJob]:
 
 def timed_pass(executor, jobs, context) -> tuple[float, float]:
     """Seconds to evaluate every job, and the share of the CPUs other processes used meanwhile."""
-    total0, idle0 = _cpu_times()
-    mine0 = _tree_ticks(os.getpid())  # includes the Ray processes: a local instance is this process's child
+    total0, idle0 = cpu_times()
+    mine0 = tree_ticks(os.getpid())  # includes the Ray processes: a local instance is this process's child
     start = time.perf_counter()
     for job, outcome in executor.map(evaluate_proposal, jobs, context):
         if isinstance(outcome, BaseException):
             raise RuntimeError(f"proposal {job.proposal.group} failed: {outcome}")
     seconds = time.perf_counter() - start
-    total1, idle1 = _cpu_times()
-    busy = (total1 - total0) - (idle1 - idle0) - (_tree_ticks(os.getpid()) - mine0)
+    total1, idle1 = cpu_times()
+    busy = (total1 - total0) - (idle1 - idle0) - (tree_ticks(os.getpid()) - mine0)
     return seconds, max(0.0, busy / max(1, total1 - total0))
 
 

@@ -22,7 +22,6 @@ from pathlib import Path
 import numpy as np
 import torch
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from netadapt.data.synthetic import RENDERER_VERSION, render_split_sample
 
 RESULTS = Path(__file__).resolve().parent / "results" / "synthetic.json"

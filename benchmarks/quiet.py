@@ -1,117 +1,39 @@
-"""Wait until the shared machine is quiet before timing: no other process using a noticeable share of the CPUs.
+"""Run a command once the shared machine is quiet, and report how busy other processes kept it meanwhile.
 
     python benchmarks/quiet.py -- netadapt build-lut experiments/fastdepth.yaml --validate 30 --json
 
-waits for a quiet machine, runs the command, and reports how much CPU other processes took while it ran (the
-machine can turn busy after the wait), so a figure measured under load is flagged rather than silently kept.
+Waits for a quiet machine (netadapt.latency.quiet), runs the command, and reports how much CPU other processes took
+while it ran (the machine can turn busy after the wait), so a figure measured under load is flagged rather than
+silently kept. Exits with the command's status.
 """
 
 from __future__ import annotations
 
-import os
-import random
-import subprocess
+import argparse
 import sys
 import time
 
-__all__ = ["busy_fraction", "wait_until_quiet", "run_watched"]
+from netadapt.latency.quiet import busy_fraction, run_watched, wait_until_quiet
+
+__all__ = ["busy_fraction", "wait_until_quiet", "run_watched"]  # the scripts that still import them from here
 
 
-def _cpu_times() -> tuple[int, int]:
-    with open("/proc/stat", encoding="ascii") as fh:
-        fields = [int(v) for v in fh.readline().split()[1:]]
-    idle = fields[3] + fields[4]
-    return sum(fields), idle
-
-
-def busy_fraction(seconds: float = 2.0) -> float:
-    """Share of all CPUs busy over `seconds` (this process sleeps meanwhile, so it is everyone else)."""
-    total0, idle0 = _cpu_times()
-    time.sleep(seconds)
-    total1, idle1 = _cpu_times()
-    return 1.0 - (idle1 - idle0) / max(1, total1 - total0)
-
-
-def wait_until_quiet(threshold: float = 0.15, checks: int = 3, max_wait: float = 1800.0) -> float:
-    """Block until `checks` consecutive samples show the CPUs below `threshold` busy; return seconds waited."""
-    if not os.path.exists("/proc/stat"):
-        return 0.0
-    start, calm = time.time(), 0
-    while True:
-        while calm < checks:
-            busy = busy_fraction()
-            calm = calm + 1 if busy < threshold else 0
-            if calm == 0:
-                print(f"machine busy ({busy:.0%} of CPUs), waiting", file=sys.stderr, flush=True)
-            if time.time() - start > max_wait:
-                print("machine still busy; measuring anyway", file=sys.stderr, flush=True)
-                return time.time() - start
-        # Others wait the same way: a random pause, then a last look, so two waiters do not start together.
-        time.sleep(random.uniform(0.0, 10.0))
-        if busy_fraction() < threshold:
-            return time.time() - start
-        calm = 0
-
-
-def _tree_ticks(root: int) -> int:
-    """CPU ticks (user + system, with reaped children) of a process and its live descendants."""
-    total = 0
-    for pid in os.listdir("/proc"):
-        if not pid.isdigit():
-            continue
-        try:
-            with open(f"/proc/{pid}/stat", encoding="ascii") as fh:
-                fields = fh.read().rsplit(")", 1)[1].split()
-        except OSError:
-            continue
-        ppid, ticks = int(fields[1]), sum(int(v) for v in fields[11:15])
-        if int(pid) == root or _is_descendant(int(pid), ppid, root):
-            total += ticks
-    return total
-
-
-def _is_descendant(pid: int, ppid: int, root: int) -> bool:
-    while ppid > 1:
-        if ppid == root:
-            return True
-        try:
-            with open(f"/proc/{ppid}/stat", encoding="ascii") as fh:
-                ppid = int(fh.read().rsplit(")", 1)[1].split()[1])
-        except OSError:
-            return False
-    return False
-
-
-def run_watched(command: list[str], interval: float = 5.0) -> tuple[int, dict[str, float]]:
-    """Run `command`; sample how busy the CPUs were with other processes while it ran (mean and worst interval)."""
-    ncpu = os.cpu_count() or 1
-    proc = subprocess.Popen(command)
-    shares = []
-    total0, idle0 = _cpu_times()
-    mine0 = _tree_ticks(proc.pid)
-    while proc.poll() is None:
-        time.sleep(interval)
-        total1, idle1 = _cpu_times()
-        mine1 = _tree_ticks(proc.pid)
-        busy = (total1 - total0) - (idle1 - idle0)
-        if total1 > total0 and proc.poll() is None:
-            shares.append(max(0.0, (busy - (mine1 - mine0)) / (total1 - total0)))
-        total0, idle0, mine0 = total1, idle1, mine1
-    stats = {"others_mean": float(sum(shares) / len(shares)) if shares else 0.0,
-             "others_max": float(max(shares)) if shares else 0.0, "samples": len(shares), "cpus": ncpu}
-    return proc.returncode, stats
-
-
-if __name__ == "__main__":
-    args = sys.argv[1:]
-    if args[:1] == ["--"]:
-        args = args[1:]
-    if not args:
-        sys.exit("usage: python benchmarks/quiet.py -- COMMAND ...")
-    waited = wait_until_quiet(checks=5)
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--checks", type=int, default=5, help="consecutive quiet samples (2 s each) to wait for")
+    parser.add_argument("command", nargs=argparse.REMAINDER, help="-- COMMAND ...")
+    args = parser.parse_args(argv)
+    command = args.command[1:] if args.command[:1] == ["--"] else args.command
+    if not command:
+        parser.error("no command given: python benchmarks/quiet.py -- COMMAND ...")
+    waited = wait_until_quiet(checks=max(1, args.checks))
     started = time.time()
-    code, stats = run_watched(args)
+    code, stats = run_watched(command)
     print(f"quiet.py: waited {waited:.0f} s; ran {time.time() - started:.0f} s; other processes used "
           f"{stats['others_mean']:.0%} of the CPUs on average, {stats['others_max']:.0%} at worst "
           f"({stats['samples']} samples of 5 s)", file=sys.stderr, flush=True)
-    sys.exit(code)
+    return code
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,17 +1,68 @@
-"""The head-to-head's verdict: the baseline curves read at a network's measured latency, by hand-checked rows."""
-import os
+"""The head-to-head: its baselines (global L2, a knob brought to a target) on a hand-checked toy, and its verdict,
+the baseline curves read at a network's measured latency, by hand-checked rows."""
+import importlib.util
+from pathlib import Path
 
 import pytest
+import torch
+from torch import nn
 
-BENCHMARKS = os.path.join(os.path.dirname(__file__), "..", "benchmarks")
+from netadapt.pruning.baselines import global_l2_pruned, global_l2_widths, largest_fitting
+from netadapt.pruning.groups import channel_groups
+
+SCRIPT = Path(__file__).resolve().parent.parent / "benchmarks" / "bench_head_to_head.py"
 
 
-@pytest.fixture
-def bench(monkeypatch):
-    monkeypatch.syspath_prepend(BENCHMARKS)
-    import bench_head_to_head
+@pytest.fixture(scope="module")
+def bench():
+    """The benchmark script as a module, loaded from its file (nothing added to sys.path)."""
+    spec = importlib.util.spec_from_file_location("bench_head_to_head", SCRIPT)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
 
-    return bench_head_to_head
+
+class Chain(nn.Module):
+    """1 -> 4 -> 2 -> 1 channels, 1x1 convs: two groups, `a` (4 channels) and `b` (2)."""
+
+    def __init__(self):
+        super().__init__()
+        self.a = nn.Conv2d(1, 4, 1, bias=False)
+        self.b = nn.Conv2d(4, 2, 1, bias=False)
+        self.head = nn.Conv2d(2, 1, 1, bias=False)
+        with torch.no_grad():
+            self.a.weight.copy_(torch.tensor([1.0, 1.0, 1.0, 5.0]).view(4, 1, 1, 1))  # group a's norms 1 1 1 5
+            self.b.weight.zero_()  # so group a's norms are a's rows alone, and group b's are head's columns
+            self.head.weight.copy_(torch.tensor([3.0, 2.0]).view(1, 2, 1, 1))  # group b's norms 3 2
+
+    def forward(self, x):
+        return self.head(torch.relu(self.b(torch.relu(self.a(x)))))
+
+
+EXAMPLE = torch.zeros(1, 1, 4, 4)
+
+
+def test_global_l2_ranks_channels_against_their_own_groups_mean():
+    # Divided by their group's mean: a 0.5 0.5 0.5 2.5, b 1.2 0.8. Keeping 3 of 6: a's 2.5, then both of b's, though
+    # three of a's channels are smaller in absolute norm than b's.
+    assert global_l2_widths(Chain(), EXAMPLE, 0.5, granularity=1, min_channels=1) == {"a": 1, "b": 2}
+    assert global_l2_widths(Chain(), EXAMPLE, 5 / 6, granularity=1, min_channels=1) == {"a": 3, "b": 2}
+
+
+def test_global_l2_keeps_every_group_at_its_floor_and_on_the_grid():
+    # One channel kept in all (a's 2.5): b would have none, and is held at min_channels.
+    assert global_l2_widths(Chain(), EXAMPLE, 0.01, granularity=1, min_channels=1) == {"a": 1, "b": 1}
+    # 4 of 6 kept (a 2, b 2); on a grid of 2 with a floor of 2 both stay at 2.
+    assert global_l2_widths(Chain(), EXAMPLE, 4 / 6, granularity=2, min_channels=2) == {"a": 2, "b": 2}
+    pruned = global_l2_pruned(Chain(), EXAMPLE, 0.5, granularity=1, min_channels=1)
+    assert {g.name: g.width for g in channel_groups(pruned, EXAMPLE)} == {"a": 1, "b": 2}
+    assert pruned.a.weight.flatten().tolist() == [5.0]  # the largest channel is the one kept
+
+
+def test_largest_fitting_finds_the_largest_knob_within_the_target_or_falls_back_to_the_low_end():
+    knob, built = largest_fitting(lambda k: ("net", k), lambda net: net[1] ** 2, 0.25, 0.0, 1.0)
+    assert built == ("net", knob) and 0.5 - 1 / 2**12 <= knob <= 0.5
+    assert largest_fitting(lambda k: k, lambda k: k, -1.0, 0.05, 1.0) == (0.05, 0.05)
 
 
 def row(name, family, ms, delta1, sd=0.0):

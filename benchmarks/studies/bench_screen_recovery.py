@@ -6,7 +6,7 @@ Each cut is one group of the config's reference pruned by L2 norm to the given w
 (`--lr` overrides its learning rate) distils from the reference. The cuts default to the flagship's iteration 0:
 three it fine-tuned, and three its screen dropped.
 
-    python benchmarks/bench_screen_recovery.py experiments/fastdepth.yaml
+    python benchmarks/studies/bench_screen_recovery.py experiments/fastdepth.yaml
 """
 
 from __future__ import annotations

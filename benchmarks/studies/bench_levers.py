@@ -19,7 +19,7 @@ of the fine-tune alone (the search itself is one run per variant).
 Every variant runs without the config's uniform baselines (`netadapt.uniform_baseline=[]`): they do not depend on
 the levers, and would add the same minutes to each.
 
-    python benchmarks/bench_levers.py experiments/fastdepth-mid.yaml --work runs/levers --finetune-seeds 3 \
+    python benchmarks/studies/bench_levers.py experiments/fastdepth-mid.yaml --work runs/levers --finetune-seeds 3 \
         --out benchmarks/results/levers.json
 """
 
@@ -36,16 +36,13 @@ from pathlib import Path
 import numpy as np
 import torch
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-
-from bench_head_to_head import Candidate, fine_tuned, netadapt_network  # noqa: E402
-from quiet import wait_until_quiet  # noqa: E402
-
-from netadapt.app.plots import load_run_models  # noqa: E402
-from netadapt.io import write_json_atomic  # noqa: E402
-from netadapt.oracles.latency import LatencyOracle  # noqa: E402
-from netadapt.plugins.tasks import create_task  # noqa: E402
-from netadapt.runs.rundir import read_rows  # noqa: E402
+from netadapt.app.plots import load_run_models
+from netadapt.io import write_json_atomic
+from netadapt.latency.quiet import wait_until_quiet
+from netadapt.oracles.latency import LatencyOracle
+from netadapt.plugins.tasks import create_task
+from netadapt.pruning.comparison import Candidate, fine_tuned, netadapt_network
+from netadapt.runs.rundir import read_rows
 
 VARIANTS: dict[str, tuple[str, ...]] = {
     "plain": ("netadapt.top_k=null", "netadapt.short_term.distill=0"),

@@ -1,6 +1,6 @@
 """What the size of oneDNN's primitive cache costs a proposal's fine-tune: time and kernels rebuilt, side by side.
 
-    python benchmarks/bench_onednn_cache.py [--capacities 1024 512 256 0] [--rounds 5]
+    python benchmarks/studies/bench_onednn_cache.py [--capacities 1024 512 256 0] [--rounds 5]
 
 oneDNN (torch's CPU convolutions) caches one compiled kernel, a "primitive", per convolution shape and pass; it
 reads the cache's capacity from ONEDNN_PRIMITIVE_CACHE_CAPACITY once, when it builds its first primitive, so each
@@ -13,7 +13,7 @@ ONEDNN_VERBOSE=profile_create (warm-up alone, then warm-up and 3 cycles), count 
 after the warm-up cycle: 0 means the cache held the whole working set.
 Writes benchmarks/results/onednn_cache.json.
 
-    python benchmarks/bench_onednn_cache.py --working-sets
+    python benchmarks/studies/bench_onednn_cache.py --working-sets
 
 counts instead the primitives one proposal of each shipped model builds (a 3-step short-term fine-tune with the
 config's batch size, then its evaluation on val), which is what the cache must hold for no kernel to be rebuilt
@@ -34,8 +34,8 @@ from pathlib import Path
 
 from netadapt.io import write_json_atomic
 
-RESULTS = Path(__file__).resolve().parent / "results"
-CONFIG = Path(__file__).resolve().parents[1] / "experiments" / "fastdepth-quick.yaml"
+RESULTS = Path(__file__).resolve().parents[1] / "results"
+CONFIG = Path(__file__).resolve().parents[2] / "experiments" / "fastdepth-quick.yaml"
 
 
 def child(cycles: int) -> None:
@@ -131,7 +131,7 @@ def working_sets(out: Path) -> None:
         built = proc.stdout.split("PROPOSAL START", 1)[1].count("create:cache_miss")
         rows.append({"config": config, "set": overrides, "primitives_per_proposal": built})
         print(f"{built:>5} primitives  {config} {' '.join(overrides)}", flush=True)
-    write_json_atomic(out, {"command": "python benchmarks/bench_onednn_cache.py --working-sets",
+    write_json_atomic(out, {"command": "python benchmarks/studies/bench_onednn_cache.py --working-sets",
                             "date": time.strftime("%Y-%m-%d"), "rows": rows})
     print(f"wrote {out}")
 
@@ -172,7 +172,7 @@ def main() -> None:
     for row in rows:
         print(f"{row['capacity']:>9} {row['median_cycle_s']:>7.2f}s {row['ratio']:>6.2f} "
               f"{row['primitives_built_warmup_cycle']:>17} {row['primitives_built_after_warmup']:>12}")
-    result = {"command": "python benchmarks/bench_onednn_cache.py " + " ".join(sys.argv[1:]),
+    result = {"command": "python benchmarks/studies/bench_onednn_cache.py " + " ".join(sys.argv[1:]),
               "date": time.strftime("%Y-%m-%d"), "python": platform.python_version(),
               "machine": platform.processor() or platform.machine(), "rows": rows}
     write_json_atomic(args.out, result)

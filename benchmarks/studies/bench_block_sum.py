@@ -1,6 +1,6 @@
 """Why isolated blocks sum to more than the whole network: a decomposition measured in ONNX Runtime.
 
-    python benchmarks/bench_block_sum.py experiments/fastdepth.yaml --reps 3
+    python benchmarks/studies/bench_block_sum.py experiments/fastdepth.yaml --reps 3
 
 In one process (one runtime), interleaved, for the reference FastDepth: the whole exported model; every layer
 signature alone; an Identity model per signature (the per-call cost of a session run with that input: feed,
@@ -22,17 +22,14 @@ import numpy as np
 import onnxruntime as ort
 from onnx import TensorProto, helper
 
-sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+from netadapt.io import write_json_atomic
+from netadapt.latency.build_lut import model_builder, model_template, reference_widths
+from netadapt.latency.quiet import wait_until_quiet
+from netadapt.latency.runtimes.onnx import OPSET, export_onnx, signature_onnx
+from netadapt.latency.runtimes.ort_timer import random_feed, time_models, time_sessions
+from netadapt.runs.config import load_config
 
-from quiet import wait_until_quiet  # noqa: E402
-
-from netadapt.io import write_json_atomic  # noqa: E402
-from netadapt.latency.build_lut import model_builder, model_template, reference_widths  # noqa: E402
-from netadapt.latency.runtimes.onnx import OPSET, export_onnx, signature_onnx  # noqa: E402
-from netadapt.latency.runtimes.ort_timer import random_feed, time_models, time_sessions  # noqa: E402
-from netadapt.runs.config import load_config  # noqa: E402
-
-RESULTS = os.path.join(os.path.dirname(os.path.abspath(__file__)), "results")
+RESULTS = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "results")
 
 
 def identity_model(shape: list[int], inputs: int) -> bytes:

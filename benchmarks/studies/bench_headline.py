@@ -2,7 +2,7 @@
 the published pruned FastDepth shape, each brought to the NetAdapt result's resource where it can be and given the
 same total fine-tune budget; measured ONNX Runtime latency, MACs and test metrics of all, side by side.
 
-    python benchmarks/bench_headline.py runs/fastdepth-quick
+    python benchmarks/studies/bench_headline.py runs/fastdepth-quick
 
 The fine-tune budget of each baseline is what the NetAdapt result received along its own path: one short-term
 fine-tune per iteration plus the long-term fine-tune. Latencies are measured interleaved in one process, ONNX
@@ -13,61 +13,25 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import sys
 import time
 from pathlib import Path
 
 import torch
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-
-from quiet import wait_until_quiet  # noqa: E402
-
-from netadapt.app.plots import load_run_models  # noqa: E402
-from netadapt.complexity import count_complexity  # noqa: E402
-from netadapt.io import write_json_atomic  # noqa: E402
-from netadapt.oracles import create_oracle  # noqa: E402
-from netadapt.oracles.latency import LatencyOracle  # noqa: E402
-from netadapt.pruning.finetune import finetune  # noqa: E402
-from netadapt.pruning.groups import channel_groups, channel_importance, pruned_to_widths  # noqa: E402
-from netadapt.pruning.uniform import uniformly_pruned  # noqa: E402
-from netadapt.runs.config import load_config  # noqa: E402
-from netadapt.runs.rundir import read_rows  # noqa: E402
+from netadapt.app.plots import load_run_models
+from netadapt.complexity import count_complexity
+from netadapt.io import write_json_atomic
+from netadapt.latency.quiet import wait_until_quiet
+from netadapt.oracles import create_oracle
+from netadapt.oracles.latency import LatencyOracle
+from netadapt.pruning.baselines import global_l2_pruned, largest_fitting
+from netadapt.pruning.finetune import finetune
+from netadapt.pruning.groups import channel_groups, pruned_to_widths
+from netadapt.pruning.uniform import uniformly_pruned
+from netadapt.runs.config import load_config
+from netadapt.runs.rundir import read_rows
 
 PAPER_PRUNED = "experiments/fastdepth-paper-pruned.yaml"
-
-
-def largest_fitting(build, resource, target: float, lo: float, hi: float, steps: int = 12):
-    """Binary search of a monotone knob in [lo, hi] for the largest value whose network fits `target`."""
-    best = None
-    for _ in range(steps):
-        mid = (lo + hi) / 2
-        model = build(mid)
-        if resource(model) <= target:
-            best, lo = (mid, model), mid
-        else:
-            hi = mid
-    if best is None:
-        model = build(lo)
-        best = (lo, model)
-    return best
-
-
-def global_l2_widths(model, example, keep_share: float, granularity: int, min_channels: int) -> dict[str, int]:
-    """One-shot global pruning: channels of all groups ranked together by L2 norm, each group's norms divided by
-    their mean so that layers of different scale compete fairly; the top `keep_share` stay (rounded to the grid)."""
-    scores = []
-    groups = channel_groups(model, example)
-    for g in groups:
-        imp = channel_importance(model, g)
-        scores += [(float(v / imp.mean()), g.name) for v in imp]
-    scores.sort(reverse=True)
-    kept = scores[: max(1, int(len(scores) * keep_share))]
-    counts = {g.name: 0 for g in groups}
-    for _, name in kept:
-        counts[name] += 1
-    floor = max(granularity, min_channels)
-    return {g.name: min(g.width, max(floor, round(counts[g.name] / granularity) * granularity)) for g in groups}
 
 
 def paper_widths(model, example, cfg) -> dict[str, int] | None:
@@ -104,8 +68,7 @@ def main() -> None:
         target, 0.05, 1.0)
     candidates[f"uniform width x{scale:.2f}"] = uniform
     share, global_l2 = largest_fitting(
-        lambda k: pruned_to_widths(reference, example,
-                                   global_l2_widths(reference, example, k, na.granularity, na.min_channels)),
+        lambda k: global_l2_pruned(reference, example, k, na.granularity, na.min_channels),
         oracle.resource, target, 0.05, 1.0)
     candidates[f"global L2, keep {share:.0%}"] = global_l2
     paper = paper_widths(reference, example, cfg)

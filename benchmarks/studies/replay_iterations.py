@@ -1,6 +1,6 @@
 """Rebuild checkpoints of a finished run's iterations that it did not keep, by replaying the kept proposals.
 
-    python benchmarks/replay_iterations.py RUN_DIR --iterations 9 19 [--float16]
+    python benchmarks/studies/replay_iterations.py RUN_DIR --iterations 9 19 [--float16]
 
 Replays iterations 0 to the last one asked for: each is its parent cut to the width history.csv records and
 short-term fine-tuned with that proposal's seed, as the run did (`netadapt.pruning.replay`). Every step must keep

@@ -3,7 +3,7 @@
 Trains FastDepth (the paper's MobileNet-NNConv5, depthwise, skip-add) from scratch on the synthetic scenes, then
 scores it and a constant mean-depth predictor (the mean of the training depths) on the test split.
 
-    python benchmarks/bench_depth_learnability.py --size 128 128 --steps 600
+    python benchmarks/studies/bench_depth_learnability.py --size 128 128 --steps 600
 """
 
 from __future__ import annotations

@@ -7,7 +7,7 @@ widths, one-shot from the reference). If the one-shot copy of NetAdapt's widths 
 the search's path adds nothing and its widths decide; if it scores below the baselines, the widths are the weak
 part.
 
-    python benchmarks/bench_shape_only.py benchmarks/results/flagship --steps 500 --seed 0
+    python benchmarks/studies/bench_shape_only.py benchmarks/results/flagship --steps 500 --seed 0
 """
 
 from __future__ import annotations
@@ -15,21 +15,17 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
-import sys
 import time
 from pathlib import Path
 
 import torch
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-
-from bench_head_to_head import Candidate, fine_tuned  # noqa: E402
-
-from netadapt.io import write_json_atomic  # noqa: E402
-from netadapt.plugins.tasks import create_task  # noqa: E402
-from netadapt.pruning.groups import pruned_to_widths  # noqa: E402
-from netadapt.runs.checkpoint import create_model  # noqa: E402
-from netadapt.runs.config import load_config  # noqa: E402
+from netadapt.io import write_json_atomic
+from netadapt.plugins.tasks import create_task
+from netadapt.pruning.comparison import Candidate, fine_tuned
+from netadapt.pruning.groups import pruned_to_widths
+from netadapt.runs.checkpoint import create_model
+from netadapt.runs.config import load_config
 
 
 def main() -> None:

@@ -10,7 +10,7 @@ across the stages that trained it on:
 
 Each stage's steps are counted from the start of the shipped recipe. Reads only shipped files; writes one PNG.
 
-    python benchmarks/plot_reference_steps.py --out docs/img/reference-fastdepth-steps.png
+    python benchmarks/studies/plot_reference_steps.py --out docs/img/reference-fastdepth-steps.png
 """
 
 from __future__ import annotations
@@ -22,12 +22,12 @@ from pathlib import Path
 import matplotlib
 
 matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
+import matplotlib.pyplot as plt
 
-from netadapt.io import atomic_path  # noqa: E402
-from netadapt.runs.rundir import read_rows  # noqa: E402
+from netadapt.io import atomic_path
+from netadapt.runs.rundir import read_rows
 
-RESULTS = Path(__file__).parent / "results"
+RESULTS = Path(__file__).resolve().parents[1] / "results"
 
 
 def curve(path: Path, offset: int) -> tuple[list[int], list[float]]:

@@ -1,6 +1,6 @@
 """How much the short-term score that NetAdapt selects on says about a proposal's long-term quality.
 
-    python benchmarks/bench_selection_signal.py RUN_DIR [--seeds 3] [--long-steps 150]
+    python benchmarks/studies/bench_selection_signal.py RUN_DIR [--seeds 3] [--long-steps 150]
 
 From a finished run's reference network, rebuilds the first iteration's proposals (the groups and widths in
 proposals.csv), then for each: the short-term fine-tune of the run's config repeated with several seeds (the

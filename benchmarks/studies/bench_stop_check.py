@@ -1,6 +1,6 @@
 """How far to trust a measured stop: the engine's paired stop check, repeated on a finished run's last networks.
 
-    python benchmarks/bench_stop_check.py runs/flagship-24k --iterations 31 32 --trials 8 --round-calls 10 50 \
+    python benchmarks/studies/bench_stop_check.py runs/flagship-24k --iterations 31 32 --trials 8 --round-calls 10 50 \
         --out benchmarks/results/stop_check.json
 
 A run with `resource.confirm: stop` stops when the table prices its network within the budget and this machine,
@@ -18,24 +18,19 @@ resolved) and writes the JSON given by --out.
 from __future__ import annotations
 
 import argparse
-import os
 import statistics
-import sys
 import time
 from pathlib import Path
 
 import torch
+from bench_budget_path import path_widths
 
-sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-
-from bench_budget_path import path_widths  # noqa: E402
-from quiet import wait_until_quiet  # noqa: E402
-
-from netadapt.app.plots import load_run_models  # noqa: E402
-from netadapt.io import write_json_atomic  # noqa: E402
-from netadapt.latency.paired import PairedRule, PairedSampler  # noqa: E402
-from netadapt.oracles.latency import LatencyOracle  # noqa: E402
-from netadapt.pruning.groups import pruned_to_widths  # noqa: E402
+from netadapt.app.plots import load_run_models
+from netadapt.io import write_json_atomic
+from netadapt.latency.paired import PairedRule, PairedSampler
+from netadapt.latency.quiet import wait_until_quiet
+from netadapt.oracles.latency import LatencyOracle
+from netadapt.pruning.groups import pruned_to_widths
 
 
 def checks(oracle: LatencyOracle, reference, model, required: float, rule: PairedRule, trials: int) -> list[dict]:

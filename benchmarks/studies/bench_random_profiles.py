@@ -13,7 +13,7 @@ scores as measured there; the random profiles follow (family "random"). Every fi
 WORK as it finishes, so a stopped benchmark resumes; `bench_head_to_head.py --retime OUT` then times them all end to
 end, interleaved.
 
-    python benchmarks/bench_random_profiles.py benchmarks/results/flagship-recovery --profiles 4 --steps 1500 \
+    python benchmarks/studies/bench_random_profiles.py benchmarks/results/flagship-recovery --profiles 4 --steps 1500 \
         --against benchmarks/results/head-to-head-1500/head-to-head-deciding.json --work runs/random-profiles \
         --out benchmarks/results/head-to-head-1500/random-profiles.json
 """
@@ -24,25 +24,21 @@ import argparse
 import dataclasses
 import json
 import math
-import sys
 import time
 from pathlib import Path
 
 import numpy as np
 import torch
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-
-from bench_head_to_head import Candidate, fine_tuned, netadapt_network  # noqa: E402
-from bench_headline import largest_fitting  # noqa: E402
-
-from netadapt.app.plots import load_run_models  # noqa: E402
-from netadapt.io import write_json_atomic  # noqa: E402
-from netadapt.oracles import create_oracle  # noqa: E402
-from netadapt.plugins.tasks import create_task  # noqa: E402
-from netadapt.pruning.groups import channel_groups, pruned_to_widths  # noqa: E402
-from netadapt.pruning.uniform import uniform_widths  # noqa: E402
-from netadapt.runs.rundir import read_rows  # noqa: E402
+from netadapt.app.plots import load_run_models
+from netadapt.io import write_json_atomic
+from netadapt.oracles import create_oracle
+from netadapt.plugins.tasks import create_task
+from netadapt.pruning.baselines import largest_fitting
+from netadapt.pruning.comparison import Candidate, fine_tuned, netadapt_network
+from netadapt.pruning.groups import channel_groups, pruned_to_widths
+from netadapt.pruning.uniform import uniform_widths
+from netadapt.runs.rundir import read_rows
 
 
 def profile_widths(groups, factors: dict[str, float], scale: float, granularity: int,

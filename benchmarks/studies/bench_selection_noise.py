@@ -1,9 +1,9 @@
 """Is an iteration's pick decided by its proposals or by the noise of the short-term fine-tune and the val split?
 
-    python benchmarks/bench_selection_noise.py RUN_DIR --iteration 19 [--seeds 4] [--val-samples 400]
+    python benchmarks/studies/bench_selection_noise.py RUN_DIR --iteration 19 [--seeds 4] [--val-samples 400]
 
 Takes the proposals iteration K of a finished run fine-tuned (proposals.csv, status done), on its parent network
-(iter-{K-1}.pt in RUN_DIR/checkpoints or --checkpoints DIR, e.g. rebuilt by benchmarks/replay_iterations.py; the
+(iter-{K-1}.pt in RUN_DIR/checkpoints or --checkpoints DIR, e.g. rebuilt by benchmarks/studies/replay_iterations.py; the
 reference for K = 0), and fine-tunes each again as the run did (`evaluate_proposal`): first with the run's own
 seed, which must give the run's score back, then with --seeds other seeds, the same for every proposal (the same
 training batches, so the proposals are compared on equal terms). Each is scored on the run's val split and on a
@@ -16,18 +16,14 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import statistics
-import sys
 import time
 from pathlib import Path
 
 import torch
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-
-from bench_head_to_head import iteration_network  # noqa: E402
-
 from netadapt.app.plots import load_run_models
 from netadapt.io import write_json_atomic
+from netadapt.pruning.comparison import iteration_network
 from netadapt.pruning.groups import channel_groups
 from netadapt.pruning.proposal import IterationContext, Proposal, ProposalJob, evaluate_proposal, proposal_seed
 from netadapt.runs.rundir import read_rows

@@ -1,6 +1,6 @@
 """Where a lut run's budget lands in measured latency: a run's search path, priced by the table and timed end to end.
 
-    python benchmarks/bench_budget_path.py benchmarks/results/flagship-recovery --budget 0.5 \
+    python benchmarks/studies/bench_budget_path.py benchmarks/results/flagship-recovery --budget 0.5 \
         --out benchmarks/results/budget_path.json
 
 A run on the `lut` oracle stops when the table's price of its network falls to the budget, a fraction of the
@@ -19,24 +19,19 @@ Prints a table; writes the JSON given by --out.
 from __future__ import annotations
 
 import argparse
-import os
 import statistics
-import sys
 import time
 from pathlib import Path
 
 import torch
 
-sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-
-from quiet import wait_until_quiet  # noqa: E402
-
-from netadapt.app.plots import load_run_models  # noqa: E402
-from netadapt.io import write_json_atomic  # noqa: E402
-from netadapt.oracles import create_oracle  # noqa: E402
-from netadapt.oracles.latency import LatencyOracle  # noqa: E402
-from netadapt.pruning.groups import channel_groups, pruned_to_widths  # noqa: E402
-from netadapt.runs.rundir import read_rows  # noqa: E402
+from netadapt.app.plots import load_run_models
+from netadapt.io import write_json_atomic
+from netadapt.latency.quiet import wait_until_quiet
+from netadapt.oracles import create_oracle
+from netadapt.oracles.latency import LatencyOracle
+from netadapt.pruning.groups import channel_groups, pruned_to_widths
+from netadapt.runs.rundir import read_rows
 
 
 def path_widths(run_dir: Path, reference, example) -> dict[int, dict[str, int]]:

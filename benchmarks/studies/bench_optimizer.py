@@ -3,7 +3,7 @@
 Both train the same network (same seed, same batches, cosine schedule) for the same steps, each at its usual
 learning rate (SGD 0.01 with momentum 0.9, AdamW 0.001), and are scored on the same test scenes.
 
-    python benchmarks/bench_optimizer.py --size 128 128 --steps 600
+    python benchmarks/studies/bench_optimizer.py --size 128 128 --steps 600
 """
 
 from __future__ import annotations

@@ -1,11 +1,12 @@
 """Does a longer short-term fine-tune pick another proposal? The ranking of an iteration's proposals by horizon.
 
-    python benchmarks/bench_selection_horizon.py RUN_DIR --iteration 19 [--horizons 20 100 400] [--seeds 2]
+    python benchmarks/studies/bench_selection_horizon.py RUN_DIR --iteration 19 [--horizons 20 100 400] [--seeds 2]
 
 Takes the proposals iteration K of a finished run fine-tuned (proposals.csv, status done), on its parent network
-(iter-{K-1}.pt in RUN_DIR/checkpoints or --checkpoints DIR, e.g. rebuilt by benchmarks/replay_iterations.py), and
-fine-tunes each as the run did (the short-term recipe, distilled from the parent) but on to the longest of
---horizons steps, scoring it on --val-samples val scenes at every horizon. The learning rate is constant, so the
+(iter-{K-1}.pt in RUN_DIR/checkpoints or --checkpoints DIR, e.g. rebuilt by
+benchmarks/studies/replay_iterations.py), and fine-tunes each as the run did (the short-term recipe, distilled
+from the parent) but on to the longest of --horizons steps, scoring it on --val-samples val scenes at every
+horizon. The learning rate is constant, so the
 first horizon's score is the score of a fine-tune of that length. Every proposal gets the same seeds (the same
 batches). Prints each proposal's mean score per horizon and how often each would have been picked there.
 """
@@ -15,22 +16,18 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import statistics
-import sys
 import time
 from pathlib import Path
 
 import torch
+from bench_selection_noise import COMMON_SEEDS, parent_network
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-
-from bench_selection_noise import COMMON_SEEDS, parent_network  # noqa: E402
-
-from netadapt.app.plots import load_run_models  # noqa: E402
-from netadapt.io import write_json_atomic  # noqa: E402
-from netadapt.pruning.finetune import finetune  # noqa: E402
-from netadapt.pruning.groups import channel_groups, pruned_copy  # noqa: E402
-from netadapt.runs.rundir import read_rows  # noqa: E402
-from netadapt.tasks import create_task  # noqa: E402
+from netadapt.app.plots import load_run_models
+from netadapt.io import write_json_atomic
+from netadapt.pruning.finetune import finetune
+from netadapt.pruning.groups import channel_groups, pruned_copy
+from netadapt.runs.rundir import read_rows
+from netadapt.tasks import create_task
 
 
 def main() -> None:

@@ -1,11 +1,11 @@
 """Draws a few synthetic scenes (rgb, depth, classes) into docs/img/synthetic-samples.png.
 
-Usage: python benchmarks/plot_synthetic_samples.py [--indices 12 16 19 22 27] [--out docs/img/synthetic-samples.png]
+    python benchmarks/studies/plot_synthetic_samples.py [--indices 12 16 19 22 27] \
+        [--out docs/img/synthetic-samples.png]
 """
 
 import argparse
 import os
-import sys
 import tempfile
 from pathlib import Path
 
@@ -16,10 +16,9 @@ import matplotlib.pyplot as plt
 from matplotlib.colors import ListedColormap
 from matplotlib.patches import Patch
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from netadapt.data.synthetic import CLASS_NAMES, render_split_sample
 
-OUT = Path(__file__).resolve().parents[1] / "docs" / "img" / "synthetic-samples.png"
+OUT = Path(__file__).resolve().parents[2] / "docs" / "img" / "synthetic-samples.png"
 CLASS_COLOURS = ListedColormap(["#8c564b", "#ff7f0e", "#2ca02c", "#d62728", "#9467bd", "#1f77b4"])
 MAX_DEPTH_SHOWN = 10.0  # metres; NYU Depth v2's range
 

@@ -1,0 +1,85 @@
+"""Every script in benchmarks/ (and benchmarks/studies/) runs with the installed package and nothing else on the
+path: `--help` exits 0, from a folder outside the repository, with PYTHONPATH cleared.
+
+The default test runs each script's `--help` as `python SCRIPT --help` would (its own folder first on sys.path,
+`__name__ == "__main__"`), all in one child process, so torch is imported once; the slow one starts a process per
+script."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+
+import pytest
+
+BENCHMARKS = Path(__file__).resolve().parent.parent / "benchmarks"
+SCRIPTS = sorted(BENCHMARKS.glob("*.py"))
+STUDIES = sorted((BENCHMARKS / "studies").glob("*.py"))
+
+# Runs each script given on its command line as `python SCRIPT --help` would, in this one process; prints
+# {script: [exit code, whether it printed a usage line, the tail of its output]} as JSON.
+DRIVER = r"""
+import contextlib, io, json, runpy, sys, traceback
+
+results = {}
+for script in sys.argv[1:]:
+    out = io.StringIO()
+    sys.argv = [script, "--help"]
+    sys.path.insert(0, script.rsplit("/", 1)[0])
+    try:
+        with contextlib.redirect_stdout(out), contextlib.redirect_stderr(out):
+            runpy.run_path(script, run_name="__main__")
+        code = "no exit: --help did not end the script"
+    except SystemExit as exc:
+        code = exc.code if isinstance(exc.code, int) else (0 if exc.code is None else str(exc.code))
+    except BaseException:
+        code = traceback.format_exc(limit=-3)
+    finally:
+        sys.path.pop(0)
+    text = out.getvalue()
+    results[script] = [code, "usage:" in text, text[-600:]]
+print(json.dumps(results))
+"""
+
+
+def clean_env() -> dict[str, str]:
+    env = {k: v for k, v in os.environ.items() if k not in ("PYTHONPATH", "PYTHONSTARTUP", "PYTHONHOME")}
+    return {**env, "PYTHONWARNINGS": "ignore", "MPLBACKEND": "Agg"}
+
+
+@pytest.fixture(scope="module")
+def helped(tmp_path_factory) -> dict[str, list]:
+    folder = tmp_path_factory.mktemp("outside-the-repository")
+    proc = subprocess.run([sys.executable, "-c", DRIVER, *map(str, SCRIPTS + STUDIES)], cwd=folder, env=clean_env(),
+                          capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    return json.loads(proc.stdout.strip().splitlines()[-1])
+
+
+def test_there_are_benchmarks_and_studies_to_check():
+    assert len(SCRIPTS) >= 10 and len(STUDIES) >= 10
+    assert not (BENCHMARKS / "__init__.py").exists()  # scripts, not a package another script could import
+
+
+@pytest.mark.parametrize("script", SCRIPTS + STUDIES, ids=lambda p: str(p.relative_to(BENCHMARKS)))
+def test_help_exits_zero_with_the_installed_package_alone(helped, script):
+    code, usage, output = helped[str(script)]
+    assert code == 0, output
+    assert usage, output
+
+
+@pytest.mark.slow
+def test_help_exits_zero_as_its_own_process(tmp_path):
+    def help_of(script: Path) -> tuple[Path, int, str]:
+        proc = subprocess.run([sys.executable, str(script), "--help"], cwd=tmp_path, env=clean_env(),
+                              capture_output=True, text=True, timeout=300)
+        return script, proc.returncode, proc.stdout + proc.stderr
+
+    with ThreadPoolExecutor(max_workers=max(2, os.cpu_count() or 2)) as pool:
+        failed = [(str(s.relative_to(BENCHMARKS)), rc, out[-400:]) for s, rc, out in pool.map(help_of, SCRIPTS + STUDIES)
+                  if rc != 0]
+    assert not failed
