@@ -24,7 +24,7 @@ task:
   metric: delta1
 resource:
   oracle: lut
-  table: latency_tables/fastdepth-ort-cpu-2t.csv
+  table: auto  # a table of this machine, built on first use and cached (docs/latency.md)
   backend: onnxruntime
   device: cpu
   threads: 2

@@ -314,14 +314,21 @@ def test_table_without_signature_clock_reads_as_wall_time_and_kernel_round_trips
         LatencyTable.read(csv_path)
 
 
-def test_rebuild_does_not_reuse_entries_timed_on_another_clock(tmp_path):
+def test_rebuild_does_not_reuse_entries_timed_on_another_clock_or_another_device(tmp_path):
     from netadapt.latency.build_lut import BuildOptions, _backend_version, _reusable
 
+    from netadapt.latency.fingerprint import device_fingerprint
+
     cfg = tiny_config()
-    table_meta = meta(backend_version=_backend_version("onnxruntime"), signature_clock="wall")
+    here = device_fingerprint("onnxruntime", "cpu", 2)
+    table_meta = meta(backend_version=_backend_version("onnxruntime"), signature_clock="wall",
+                      fingerprint=here.to_json(), align=BuildOptions().resolved().align)
     LatencyTable(table_meta, [entry(dw(16), 1.0)]).write(tmp_path / "t.csv")
     assert _reusable(tmp_path / "t.csv", BuildOptions(signature_clock="wall"), cfg)
     assert _reusable(tmp_path / "t.csv", BuildOptions(signature_clock="kernel"), cfg) == {}
+    other = dataclasses.replace(here, cpu_model="another CPU").to_json()  # measured on another machine
+    LatencyTable(dataclasses.replace(table_meta, fingerprint=other), [entry(dw(16), 1.0)]).write(tmp_path / "t.csv")
+    assert _reusable(tmp_path / "t.csv", BuildOptions(signature_clock="wall"), cfg) == {}
 
 
 def _profile(runs):

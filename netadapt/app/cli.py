@@ -43,6 +43,9 @@ def _cmd_profile(args: argparse.Namespace) -> int:
         print(json.dumps(report))
     else:
         print(format_profile(report, title=f"{args.config}  ({cfg.model.name}, input {list(cfg.input_size)})"))
+    note = (report.get("table_device") or {}).get("note")
+    if note:
+        print(f"netadapt: note: {note}", file=sys.stderr)
     if profile_error(report) is not None:  # weights and MACs printed; the resource could not be priced
         print(f"netadapt: error: {profile_error(report)}", file=sys.stderr)
         return NetadaptError.exit_code
@@ -99,11 +102,12 @@ def _cmd_eval(args: argparse.Namespace) -> int:
     from netadapt.runs.config import load_config
 
     cfg = load_config(args.config, args.overrides)
-    metrics = evaluate_checkpoint(cfg, args.checkpoint, split=args.split)
+    metrics = evaluate_checkpoint(cfg, args.checkpoint, split=args.split, runtime=args.runtime)
     if args.json:
         print(json.dumps(metrics))
     else:
-        print(f"{args.checkpoint} on the {args.split} split:")
+        where = f" under {metrics.pop('runtime')}" if "runtime" in metrics else ""
+        print(f"{args.checkpoint} on the {args.split} split{where}:")
         for key, value in metrics.items():
             print(f"  {key:<7} {value:.4f}")
     return 0
@@ -304,8 +308,12 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("eval", help="metrics of a checkpoint on the test split")
     p.add_argument("config", help="experiment YAML file (task and data)")
     _add_set(p)
-    p.add_argument("--checkpoint", required=True, help="checkpoint file (model.pt, final.pt, ...)")
+    p.add_argument("--checkpoint", required=True,
+                   help="checkpoint file (model.pt, final.pt, ...), or an exported network (final.onnx)")
     p.add_argument("--split", default="test", choices=["train", "val", "test"], help="split to evaluate")
+    p.add_argument("--runtime", default=None, choices=["onnxruntime", "openvino", "torch"],
+                   help="score an exported .onnx under this runtime (default for a .onnx: resource.backend, "
+                        "or onnxruntime); torch: the .pt in PyTorch")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=_cmd_eval)
     return parser

@@ -28,6 +28,9 @@ def profile_config(cfg: Any, oracle: str | None = None) -> dict:
     target = oracle_target(chosen)
     if target is not None:
         report["target"] = target
+    device = getattr(chosen, "device_report", None)
+    if device is not None:
+        report["table_device"] = device()
     if hasattr(chosen, "summary"):  # resource.targets: the model priced on every target
         report["targets"] = [{k: t[k] for k in ("name", "oracle", "unit", "target", "before", "budget")}
                              for t in chosen.summary(model, model)]
@@ -69,6 +72,11 @@ def format_profile(report: dict, title: str = "") -> str:
         return "\n".join(lines)
     target = f", target {report['target']}" if report.get("target") else ""
     lines.append(f"resource ({name}{target}): {_si(resource[name])} {resource['unit']}")
+    device = report.get("table_device")
+    if device is not None:
+        lines.append(f"table measured on {device['measured_on']}"
+                     + (" (another device than this machine: see the note below)" if device["same_device"] is False
+                        else ""))
     for t in report.get("targets") or []:
         where = f" ({t['target']})" if t.get("target") else ""
         lines.append(f"  target {t['name']}{where}: {_si(t['before'])} {t['unit']}, budget {_si(t['budget'])} "

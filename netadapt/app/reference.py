@@ -122,10 +122,30 @@ def model_config_of_checkpoint(cfg: RunConfig, path: str | Path):
     return dataclasses.replace(cfg, model=dataclasses.replace(model_cfg, checkpoint=str(path)))
 
 
-def evaluate_checkpoint(cfg: RunConfig, path: str | Path, split: str = "test") -> dict[str, Any]:
-    """Metrics of the network stored in `path` on `split` of the configured task."""
+def evaluate_checkpoint(cfg: RunConfig, path: str | Path, split: str = "test", runtime: str | None = None
+                        ) -> dict[str, Any]:
+    """Metrics of the network stored in `path` on `split` of the configured task. An exported network (`.onnx`)
+    is scored under `runtime` (default resource.backend, or onnxruntime), as it is deployed."""
+    if str(path).endswith(".onnx") or runtime not in (None, "torch"):
+        return evaluate_deployed(cfg, path, split, runtime)
     cfg = model_config_of_checkpoint(cfg, path)
     device = resolve_device(cfg.device)
     model = create_model(cfg).to(device)
     with torch.no_grad():
         return create_task(cfg).evaluate(model, split, device=device)
+
+
+def evaluate_deployed(cfg: RunConfig, path: str | Path, split: str = "test", runtime: str | None = None
+                      ) -> dict[str, Any]:
+    """Metrics of the exported network `path` (ONNX) run by `runtime` with resource.threads threads."""
+    from netadapt.latency.runtimes.deployed import deployed_model
+
+    if not str(path).endswith(".onnx"):
+        raise ConfigError(f"--runtime {runtime}: scores an exported network; pass a .onnx (netadapt export "
+                          f"{path} --onnx final.onnx), or leave --runtime out to score {path} in PyTorch")
+    if runtime is None:
+        runtime = cfg.resource.backend if cfg.resource.backend != "torch" else "onnxruntime"
+    model = deployed_model(path, runtime, cfg.resource.threads, cfg.resource.device)
+    with torch.no_grad():
+        metrics = create_task(cfg).evaluate(model, split, device="cpu")
+    return {**metrics, "runtime": model.runtime}

@@ -14,7 +14,6 @@ from __future__ import annotations
 import csv
 import dataclasses
 import json
-import platform
 import shutil
 import time
 from dataclasses import dataclass
@@ -25,6 +24,7 @@ import numpy as np
 
 from netadapt.errors import ConfigError
 from netadapt.io import write_json_atomic
+from netadapt.latency.fingerprint import device_fingerprint
 from netadapt.latency.shapes import ShapeSpace, WidthsTemplate, config_space, space_template
 from netadapt.latency.signatures import SIGNATURE_FIELDS, LayerSignature
 from netadapt.latency.table import (
@@ -44,7 +44,7 @@ from netadapt.plugins.runtimes import get_runtime
 __all__ = ["build_lut", "BuildOptions", "BuildReport", "model_builder", "model_template", "reference_widths",
            "couple_widths", "random_widths", "axis_points", "enumerate_signatures", "fit_calibration", "build_table",
            "write_bundle", "import_measurements", "measure_networks", "network_samples", "signature_clock",
-           "calibration_widths", "default_table_path"]
+           "calibration_widths", "default_table_path", "model_summary"]
 
 
 @dataclass(frozen=True)
@@ -56,7 +56,7 @@ class BuildOptions:
     threads: int = 2
     granularity: int = 8
     grid_points: int = 8
-    align: int = 16
+    align: int = 0  # channels per block of the runtime's blocked layout; 0: this processor's (16 with AVX-512)
     warmup: int = 10
     repeats: int = 60
     rounds: int = 3
@@ -74,6 +74,14 @@ class BuildOptions:
             values["granularity"] = netadapt.granularity
         values.update({k: v for k, v in overrides.items() if v is not None})
         return cls(**values)
+
+    def resolved(self) -> "BuildOptions":
+        """These options with `align` set: the channel block of this processor for a CPU, 16 elsewhere."""
+        if self.align:
+            return self
+        block = device_fingerprint(self.backend, self.device, self.threads).channel_block if self.device == "cpu" \
+            else 16
+        return dataclasses.replace(self, align=block)
 
 
 @dataclass(frozen=True)
@@ -322,17 +330,18 @@ def _model_text(cfg: Any) -> str:
     return f"{cfg.model.name}({_options_text(cfg)})"
 
 
-def _model_summary(cfg: Any, space: ShapeSpace | None = None) -> str:
+def model_summary(cfg: Any, space: ShapeSpace | None = None) -> str:
     return f"{_model_text(cfg)} {_space(cfg, space).description}"
 
 
 def _meta(cfg: Any, opts: BuildOptions, method: str, how: str, space: ShapeSpace | None = None,
           **extra: Any) -> TableMeta:
+    here = device_fingerprint(opts.backend, opts.device, opts.threads)
     values = dict(name="", backend=opts.backend, backend_version=_backend_version(opts.backend),
                   device=opts.device, threads=opts.threads, input_size=tuple(cfg.input_size),
                   granularity=opts.granularity, align=opts.align, method=method, how=how,
                   date=time.strftime("%Y-%m-%dT%H:%M:%S%z"),
-                  machine=platform.processor() or platform.machine(), model=_model_summary(cfg, space),
+                  machine=here.describe(), fingerprint=here.to_json(), model=model_summary(cfg, space),
                   measurement={"warmup": opts.warmup, "repeats": opts.repeats, "rounds": opts.rounds,
                                "grid_points": opts.grid_points,
                                "signature_sessions": _SESSIONS[signature_clock(opts)]},
@@ -352,13 +361,17 @@ _CLOCK_WORDS = {"kernel": "the runtime's per-node kernel time, layout reorders e
 
 
 def _reusable(path: Path, opts: BuildOptions, cfg: Any) -> dict[LayerSignature, TableEntry]:
-    """Entries of an existing table at `path` built under the same runtime, device, threads and size."""
+    """Entries of an existing table at `path` measured on this very device (fingerprint), under the same runtime,
+    threads, size and channel block."""
+    opts = opts.resolved()
     csv_path, json_path = table_paths(path)
     if not (csv_path.is_file() and json_path.is_file()):
         return {}
     old = LatencyTable.read(csv_path)
     m = old.meta
+    here = device_fingerprint(opts.backend, opts.device, opts.threads)
     same = (m.method == "measured" and m.backend == opts.backend and m.device == opts.device
+            and m.fingerprint.get("key") == here.key and m.align == opts.align
             and m.threads == opts.threads and tuple(m.input_size) == tuple(cfg.input_size)
             and m.backend_version == _backend_version(opts.backend)
             and m.signature_clock == signature_clock(opts)
@@ -374,11 +387,12 @@ def build_table(cfg: Any, opts: BuildOptions, out: str | Path | None = None,
     `space`: the pruned shapes to cover (default: the config's model.widths; netadapt.pruning.shapes.group_space
     for any other prunable model)."""
     started = time.perf_counter()
+    opts = opts.resolved()
     space = _space(cfg, space)
     template = _template(cfg, space)
     path = Path(out) if out is not None else default_table_path(cfg, opts)
     sigs = enumerate_signatures(template, space.widths, opts.granularity, opts.grid_points, opts.align)
-    cached = _reusable(path, opts, cfg)
+    cached = _reusable(path, opts, cfg)  # only a table measured on this very device
     todo = [s for s in sigs if s not in cached]
     entries = [cached[s] for s in sigs if s in cached] + _timing_entries(todo, opts, progress=progress)
     networks = calibration_widths(cfg, opts.calibration_networks, opts.seed, opts.granularity, space)
@@ -451,6 +465,7 @@ def write_bundle(cfg: Any, opts: BuildOptions, folder: str | Path, space: ShapeS
 
     if opts.backend != "onnxruntime":
         raise ConfigError("--bundle: a bundle is measured with ONNX Runtime; use --backend onnxruntime")
+    opts = dataclasses.replace(opts, align=opts.align or 16)  # the device's block is not known here
     space = _space(cfg, space)
     template = _template(cfg, space)
     folder = Path(folder)
@@ -468,7 +483,7 @@ def write_bundle(cfg: Any, opts: BuildOptions, folder: str | Path, space: ShapeS
         _write_bytes(folder / name, export_onnx(space.build(widths), tuple(cfg.input_size)))
         entries.append({"kind": "network", "file": name, "widths": list(widths)})
     manifest = {"name": cfg.name, "input_size": list(cfg.input_size), "threads": opts.threads,
-                "granularity": opts.granularity, "model": _model_summary(cfg, space), "entries": entries}
+                "granularity": opts.granularity, "model": model_summary(cfg, space), "entries": entries}
     write_json_atomic(folder / "manifest.json", manifest)
     shutil.copyfile(ort_timer.__file__, folder / "measure.py")
     h, w = cfg.input_size
@@ -507,6 +522,7 @@ def import_measurements(cfg: Any, csv_path: str | Path, out: str | Path | None =
     header, rows = _read_measured_csv(csv_path)
     opts = dataclasses.replace(opts or BuildOptions(), backend=header["backend"], device=header["device"],
                                threads=int(header["threads"]))
+    opts = dataclasses.replace(opts, align=opts.align or 16)  # measured on another device: its block is unknown
     space = _space(cfg, space)
     template = _template(cfg, space)
     entries, networks = [], []

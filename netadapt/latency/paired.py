@@ -18,12 +18,13 @@ what it needs.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import statistics
 from dataclasses import dataclass
 from typing import Callable, Hashable
 
-__all__ = ["PairedRule", "PairedSaving", "PairedSampler", "decide", "t_quantile", "CONFIDENCES"]
+__all__ = ["PairedRule", "PairedSaving", "PairedSampler", "decide", "t_quantile", "CONFIDENCES", "chained_bound"]
 
 # One-sided Student t quantiles, degrees of freedom 1..30; beyond 30 the normal quantile (last entry).
 _T = {
@@ -93,6 +94,12 @@ def decide(savings: list[float], required: float, rule: PairedRule) -> PairedSav
     return None
 
 
+def chained_bound(parent_bound: float, saving: float, bound: float) -> float:
+    """The relative bound of a latency estimated as its parent's times (1 - saving): the parent's relative bound
+    and the saving's (relative to what is left) added in quadrature, as independent errors are."""
+    return math.hypot(parent_bound, bound / max(1.0 - saving, 1e-9))
+
+
 BlockTimer = Callable[[int], float]  # times `calls` calls of one network, returns their median in ms
 
 
@@ -134,3 +141,15 @@ class PairedSampler:
             if key not in self._timers:
                 self._timers[key] = self._timer_for(candidate())
             rounds.append(self._round(key))
+
+    def remeasure(self, candidate: Callable[[], object], key: Hashable, required: float) -> PairedSaving:
+        """`saving` again with `max_rounds` fresh rounds added to the ones `key` has: for a verdict that
+        contradicts what else is known (a table of this machine), measured again rather than believed. The
+        verdict is on all rounds together."""
+        rounds = self._rounds.setdefault(key, [])
+        self._timers[key] = self._timer_for(candidate())
+        for _ in range(self.rule.max_rounds):
+            rounds.append(self._round(key))
+        self._timers.pop(key, None)
+        every = dataclasses.replace(self.rule, min_rounds=len(rounds), max_rounds=len(rounds))
+        return decide(rounds, required, every)  # all rounds at once: decide always answers

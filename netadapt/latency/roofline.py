@@ -136,7 +136,7 @@ def estimated_table(cfg: Any, device: DeviceModel, unit: str) -> LatencyTable:
     """A table over the signatures build-lut would measure for `cfg`, each estimated by the device model."""
     from netadapt.latency.build_lut import BuildOptions, enumerate_signatures, model_template, reference_widths
 
-    opts = BuildOptions.from_config(cfg)
+    opts = dataclasses.replace(BuildOptions.from_config(cfg), align=16)  # the GPU's blocks, as the table was built
     sigs = enumerate_signatures(model_template(cfg), reference_widths(cfg), opts.granularity, opts.grid_points,
                                 opts.align)
     entries = [TableEntry(s, m, m, m, 0) for s in sigs for m in [device.layer_ms(s)]]

@@ -107,6 +107,9 @@ class TableMeta:
     # What a row's time is: "wall" (session.run of the one-kernel model) or "kernel" (ONNX Runtime profiler
     # kernel time, layout reorders excluded). Tables written before this key existed are wall time.
     signature_clock: str = "wall"
+    # The device fingerprint of the machine that measured it (netadapt.latency.fingerprint), {} where none was
+    # recorded (tables built before it existed, estimated tables).
+    fingerprint: dict[str, Any] = field(default_factory=dict)
     schema_version: int = SCHEMA_VERSION
 
     def target(self) -> str:
@@ -152,7 +155,8 @@ class TableMeta:
 # is legitimate as long as it is valid data, and these checks make anything else an error naming file and line.
 _META_TYPES = {"name": str, "backend": str, "backend_version": str, "device": str, "threads": int, "batch": int,
                "granularity": int, "align": int, "method": str, "how": str, "date": str, "machine": str,
-               "model": str, "build_seconds": float, "measurement": dict, "signature_clock": str}
+               "model": str, "build_seconds": float, "measurement": dict, "signature_clock": str,
+               "fingerprint": dict}
 _POSITIVE = ("batch", "granularity", "align")  # threads may be 0: a GPU table has no thread count
 _CALIBRATION_KEYS = {"intercept_ms", "scale", "fitted_on", "fit_mape", "reorder_ms"}
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import sys
 from dataclasses import dataclass, field
 from typing import Any, Callable, Iterable
 
@@ -9,10 +10,12 @@ from torch import nn
 
 from netadapt.errors import ConfigError
 from netadapt.latency.build_lut import model_template
+from netadapt.latency.fingerprint import device_fingerprint
 from netadapt.latency.onnx_graph import trace_signatures
 from netadapt.latency.shapes import ShapeSpace, WidthsTemplate, space_template
 from netadapt.latency.signatures import LayerSignature
 from netadapt.latency.table import LatencyTable
+from netadapt.latency.table_cache import AUTO, foreign_table_note, same_device, table_for_this_machine
 from netadapt.plugins.oracles import register_oracle
 
 __all__ = ["LutOracle", "load_table_for"]
@@ -28,12 +31,26 @@ class LutOracle:
     name: str = "lut"
     unit: str = "ms"
     make_template: Callable[[], WidthsTemplate | None] | None = field(default=None, repr=False, compare=False)
+    # One line when the table was measured on another device than the one this machine's timing runs on.
+    device_note: str | None = None
+    # Where the table came from, in words, for `resource.table: auto` (built here in N s, or cached).
+    origin: str = ""
+    same_device: bool | None = None  # None: the table prices another kind of target (an estimate, a TX2)
+    this_machine: str = ""  # the device this machine's own timing runs on (resource.backend, device, threads)
     _space_template: tuple | None = field(default=None, init=False, repr=False, compare=False)
 
     @property
     def target(self) -> str:
         """The device and runtime the table prices (its metadata), e.g. "tx2-gpu: tvm (estimated)"."""
         return self.table.meta.target()
+
+    def device_report(self) -> dict[str, Any]:
+        """The table's device against this machine's: the table, both devices, whether they are the same (None
+        for a table of another kind of target), the one-line note when they are not, and where it came from."""
+        return {"table": self.table.source,
+                "measured_on": self.table.meta.fingerprint.get("description") or self.table.meta.target(),
+                "this_machine": self.this_machine, "same_device": self.same_device, "note": self.device_note,
+                "origin": self.origin or None}
 
     def widths_template(self) -> WidthsTemplate | None:
         """The config's template (`model.widths` slots), made on first use: pricing one model needs none."""
@@ -91,14 +108,31 @@ def load_table_for(cfg: Any) -> LatencyTable:
     this machine and are not compared with it (a TX2 table is used from a workstation).
     """
     if not cfg.resource.table:
-        raise ConfigError("resource.table: required with resource.oracle=lut (a latency_tables/NAME.csv); build "
-                          "one with netadapt build-lut CONFIG")
+        raise ConfigError("resource.table: required with resource.oracle=lut (a latency_tables/NAME.csv, or auto "
+                          "for a table of this machine, built on first use); build one with netadapt build-lut "
+                          "CONFIG")
     table = LatencyTable.read(cfg.resource.table)
     table.check_for_run(tuple(cfg.input_size))
     return table
 
 
+def _stderr(message: str) -> None:
+    print(message, file=sys.stderr, flush=True)
+
+
 @register_oracle("lut")
 def _lut(cfg) -> LutOracle:
-    table = load_table_for(cfg)
-    return LutOracle(table, tuple(cfg.input_size), make_template=lambda: model_template(cfg))
+    origin = ""
+    if cfg.resource.table == AUTO:
+        found = table_for_this_machine(cfg, progress=_stderr)
+        table, origin = found.table, found.describe()
+        _stderr(origin)
+        table.check_for_run(tuple(cfg.input_size))
+    else:
+        table = load_table_for(cfg)
+    res = cfg.resource
+    note = foreign_table_note(table, res.backend, res.device, res.threads)
+    same = same_device(table, res.backend, res.device, res.threads)
+    here = device_fingerprint(res.backend, res.device, res.threads).describe()
+    return LutOracle(table, tuple(cfg.input_size), make_template=lambda: model_template(cfg), device_note=note,
+                     origin=origin, same_device=same, this_machine=here)

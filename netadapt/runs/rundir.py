@@ -122,8 +122,8 @@ def _parse(text):
     return text
 
 
-def environment(threads: int | None = None) -> dict:
-    """Versions, device and threads, for env.json."""
+def environment(threads: int | None = None, device: dict | None = None) -> dict:
+    """Versions, device and threads, for env.json; `device`: the fingerprint of the device timed here."""
     import numpy
     import torch_pruning
 
@@ -155,6 +155,8 @@ def environment(threads: int | None = None) -> dict:
     from netadapt.version import __version__
 
     env["netadapt"] = __version__
+    if device is not None:
+        env["device"] = device
     return env
 
 
@@ -257,8 +259,8 @@ class RunDir:
         for name in _OUTPUTS:
             self.file(name).unlink(missing_ok=True)
 
-    def write_env(self, threads: int | None) -> None:
-        write_json_atomic(self.file("env.json"), environment(threads))
+    def write_env(self, threads: int | None, device: dict | None = None) -> None:
+        write_json_atomic(self.file("env.json"), environment(threads, device))
 
     def history(self) -> list[dict]:
         return read_rows(self.file("history.csv"), HISTORY_COLUMNS)
