@@ -486,3 +486,47 @@ def test_a_run_killed_in_its_long_term_finetune_continues_it_on_resume(tmp_path,
     assert not state.exists()
     assert resumed.widths == clean.widths
     assert resumed.summary["test_after"] == clean.summary["test_after"]
+
+
+def _parent_widths(history: pd.DataFrame, reference: dict[str, int]) -> dict[int, dict[str, int]]:
+    """Each iteration's parent widths: the reference's, then each chosen cut applied in turn."""
+    widths, parents = dict(reference), {}
+    for _, row in history.iterrows():
+        parents[int(row["iteration"])] = dict(widths)
+        widths[row["group"]] = int(row["width"])
+    return parents
+
+
+def test_max_cut_caps_what_one_iteration_takes_from_a_group(tmp_path):
+    reference = {"enc1.0+dec1.0": 32, "enc2.0": 64}
+    free = engine(toy_config(max_iterations=2, initial_reduction=0.25)).run(tmp_path / "free")
+    history = pd.read_csv(tmp_path / "free" / "history.csv")
+    parents = _parent_widths(history, reference)
+    deepest = max(1 - row["width"] / parents[row["iteration"]][row["group"]] for _, row in history.iterrows())
+    assert deepest > 0.25  # without a cap a 25% step takes more than a quarter of one group
+
+    engine(toy_config(max_iterations=2, initial_reduction=0.25, max_cut=0.25)).run(tmp_path / "capped")
+    history = pd.read_csv(tmp_path / "capped" / "history.csv")
+    parents = _parent_widths(history, reference)
+    proposals = pd.read_csv(tmp_path / "capped" / "proposals.csv")
+    assert len(proposals) > 0
+    for _, row in proposals.iterrows():  # every proposal keeps at least 75% of its group, rounded up to the grid
+        assert row["width"] >= math.ceil(0.75 * parents[row["iteration"]][row["group"]]), row.to_dict()
+    assert free.widths != engine(toy_config(max_iterations=2, initial_reduction=0.25, max_cut=0.25)).run(
+        tmp_path / "again").widths
+
+
+def test_compare_uniform_gives_the_uniform_network_the_same_fine_tune_and_says_which_to_ship(tmp_path):
+    from netadapt.app.run import format_summary
+
+    result = engine(toy_config(compare_uniform=True)).run(tmp_path / "run")
+    ship = json.loads((tmp_path / "run" / "summary.json").read_text())["ship"]
+    assert ship == result.summary["ship"]
+    na, uniform = ship["netadapt"], ship["uniform"]
+    assert na["test"] == result.summary["test_after"]["score"]
+    assert uniform["resource"] <= result.summary["resource_after"]  # the largest factor that fits the final's
+    assert 0.05 <= uniform["scale"] < 1
+    assert ship["by"] == pytest.approx(abs(na["test"] - uniform["test"]))
+    assert ship["better"] == ("netadapt" if na["test"] >= uniform["test"] else "uniform")
+    assert na["latency_ms"] > 0 and uniform["latency_ms"] > 0  # timed beside the reference in one sitting
+    assert ship["sentence"] in format_summary(result.summary, tmp_path / "run")

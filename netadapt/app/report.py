@@ -140,10 +140,29 @@ def _verdict(summary: dict | None, history: list[dict]) -> str:
         rows.append((f"{lead}test {html.escape(key)}{'</b>' if lead else ''}",
                      _span(f"test_before.{key}", _num(value)), _span(f"test_after.{key}", _num(after_value)),
                      _num(after_value - value if after_value is not None else None, 4)))
+    deployed = summary.get("test_after_deployed")
+    if deployed is not None and "skipped" in deployed:
+        rows.append((f"test {html.escape(metric)} as deployed under {html.escape(deployed['runtime'])}", "", "",
+                     f"not scored: {html.escape(deployed['skipped'])}"))
+    elif deployed is not None:
+        value = deployed["metrics"].get(metric)
+        rows.append((f"<b>test {html.escape(metric)}</b> as deployed: final.onnx under "
+                     f"{html.escape(deployed['runtime'])}", "",
+                     _span(f"test_after_deployed.{metric}", _num(value)),
+                     f"{_num(deployed['difference'].get(metric), 5)} against PyTorch's"))
     body = "".join(f'<tr><td class="l">{a}</td><td>{b}</td><td>{c}</td><td class="l">{d}</td></tr>'
                    for a, b, c, d in rows)
     return (banner + '<table><tr><th class="l"></th><th>before</th><th>after</th><th class="l">change</th></tr>'
-            + body + "</table>")
+            + body + "</table>" + _ship(summary.get("ship")))
+
+
+def _ship(ship: dict | None) -> str:
+    """netadapt.compare_uniform: which network to ship, NetAdapt's or uniform scaling's at its latency."""
+    if ship is None:
+        return ""
+    kind = "ok" if ship["better"] == "netadapt" else "warn"
+    sentence = ship["sentence"][0].upper() + ship["sentence"][1:]
+    return f'<div class="banner {kind}" data-key="ship.better">{html.escape(sentence)}.</div>'
 
 
 def _iterations(history: list[dict], proposals: list[dict], metric: str) -> str:
@@ -203,8 +222,9 @@ def _baselines(summary: dict | None, metric: str) -> str:
 
 def _environment(run_dir: Path) -> str:
     env = _read_json(run_dir / "env.json") or {}
+    shown = {k: (v.get("description", v) if isinstance(v, dict) else v) for k, v in env.items()}
     rows = "".join(f'<tr><td class="l">{html.escape(str(k))}</td><td class="l">{html.escape(str(v))}</td></tr>'
-                   for k, v in env.items())
+                   for k, v in shown.items())
     table_note = ""
     config = run_dir / "config.yaml"
     if config.is_file():
@@ -220,6 +240,14 @@ def _environment(run_dir: Path) -> str:
                 keys = [k for k in ("mape", "within_10pct", "spearman") if k in summary]
                 table_note += " (fidelity: " + ", ".join(f"{k} {_num(summary[k], 3)}" for k in keys) + ")"
             table_note += "</p>"
+    summary = _read_json(run_dir / "summary.json") or {}
+    device = summary.get("table_device")
+    if device is not None:
+        same = {True: "this machine", False: "another device than this machine", None: "its own target"}
+        table_note += (f'<p data-key="table_device">The table was measured on '
+                       f'{html.escape(str(device["measured_on"]))}: {same[device.get("same_device")]} '
+                       f'(this machine: {html.escape(str(device["this_machine"]))}).'
+                       + (f" {html.escape(device['origin'])}." if device.get("origin") else "") + "</p>")
     return f"<table>{rows}</table>{table_note}"
 
 
@@ -229,6 +257,9 @@ def _warnings(summary: dict | None, proposals: list[dict]) -> str:
         items.append("the run is unfinished")
     elif summary.get("budget_met") is False:
         items.append(f"budget not met: {summary.get('stop_reason', '')}")
+    note = ((summary or {}).get("table_device") or {}).get("note")
+    if note:
+        items.append(note)
     failed = [r for r in proposals if r["status"] == "failed"]
     if failed:
         items.append(f"{len(failed)} proposals failed (first: {failed[0]['group']}: {failed[0].get('error', '')})")

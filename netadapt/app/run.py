@@ -52,6 +52,20 @@ def format_summary(summary: dict, out_dir: str | Path) -> str:
     lines.append("  test split metrics (before -> after):")
     for key, value in summary["test_before"].items():
         lines.append(f"    {key:<8} {value:>8.4f} -> {summary['test_after'][key]:>8.4f}")
+    deployed = summary.get("test_after_deployed")
+    if deployed is not None and "skipped" in deployed:
+        lines.append(f"    final.onnx under {deployed['runtime']} not scored: {deployed['skipped']}")
+    elif deployed is not None:
+        metric = summary["metric"]
+        lines.append(f"    {metric} of final.onnx under {deployed['runtime']}: {deployed['metrics'][metric]:.4f} "
+                     f"({deployed['difference'][metric]:+.5f} against PyTorch's)")
+    ship = summary.get("ship")
+    if ship is not None:
+        lines.append(f"  {ship['sentence']}")
+    device = summary.get("table_device")
+    if device is not None and device.get("same_device") is False:
+        lines.append(f"  the latency table was measured on another device ({device['measured_on']}): "
+                     f"summary.json has the note")
     lines.append(f"  outputs in {out_dir}: final.pt, final.onnx, widths.json, channels.png, trajectory.png, "
                  f"report.html")
     return "\n".join(lines)

@@ -27,12 +27,15 @@ from tqdm.auto import tqdm
 from netadapt.complexity import count_complexity
 from netadapt.errors import ConfigError, RunError
 from netadapt.io import IntegrityError, write_json_atomic
-from netadapt.latency.paired import PairedRule, PairedSampler
+from netadapt.latency.fingerprint import DeviceFingerprint, device_fingerprint
+from netadapt.latency.paired import PairedRule, PairedSampler, PairedSaving, chained_bound
+from netadapt.latency.runtimes.deployed import RUNTIMES as DEPLOY_RUNTIMES
+from netadapt.latency.runtimes.deployed import deployed_model
 from netadapt.latency.runtimes.onnx import export_onnx_file
 from netadapt.oracles.latency import LatencyOracle
 from netadapt.oracles.macs import MacsOracle
 from netadapt.plugins.executors import create_executor
-from netadapt.plugins.oracles import oracle_target
+from netadapt.plugins.oracles import create_oracle, oracle_target
 from netadapt.pruning.checkpointed import LONG_TERM_STATE, checkpointed_finetune
 from netadapt.pruning.finetune import finetune, resolve_device
 from netadapt.pruning.groups import ChannelGroup, channel_groups, keep_indices, prune_group, pruned_copy
@@ -48,6 +51,7 @@ from netadapt.pruning.proposal import (
 from netadapt.pruning.schedule import ReductionSchedule
 from netadapt.pruning.search import search_width, search_width_paired
 from netadapt.pruning.shapes import group_space
+from netadapt.pruning.ship import ship_verdict, uniform_counterpart
 from netadapt.pruning.uniform import uniformly_pruned
 from netadapt.runs.budget import parse_budget
 from netadapt.runs.checkpoint import read_checkpoint, save_checkpoint
@@ -132,6 +136,22 @@ def restore_pruned(reference: nn.Module, prune_history: list, example: torch.Ten
     return model
 
 
+# A measured saving further than this (a share of the parent's latency) plus its own bound from what this machine's
+# table predicts for the same cut is measured again before it is believed (the table's error on savings was at
+# most about a point where it was built: docs/latency.md).
+TABLE_SAVING_TOLERANCE = 0.03
+
+
+def chained_interval(row: dict, parent: dict | None) -> dict[str, float]:
+    """A measured oracle's interval on an iteration's resource: the parent's (history's previous row; the
+    reference's own reading counts as exact) chained with this cut's paired saving and its bound."""
+    parent_bound = 0.0
+    if parent is not None and parent.get("resource_high") not in (None, ""):
+        parent_bound = float(parent["resource_high"]) / float(parent["resource"]) - 1.0
+    bound = chained_bound(parent_bound, float(row.get("measured_saving") or 0.0), float(row.get("saving_bound") or 0.0))
+    return {"resource_low": row["resource"] * (1 - bound), "resource_high": row["resource"] * (1 + bound)}
+
+
 def _is_depthwise(model: nn.Module, name: str) -> bool:
     module = model.get_submodule(name)
     return getattr(module, "groups", 1) > 1 and module.groups == module.in_channels
@@ -178,7 +198,10 @@ class NetAdapt:
         r = config.resource
         self._paired = (PairedRule(r.confidence, r.min_rounds, r.max_rounds, r.round_calls)
                         if getattr(oracle, "block_timer", None) is not None else None)
-        self._macs = MacsOracle(tuple(config.input_size))  # where the paired width search starts
+        self._macs = MacsOracle(tuple(config.input_size))  # where the paired width search starts, without a table
+        # A measured oracle with resource.table (a table of this machine: `auto`): the table says where each
+        # paired width search starts, and a measured saving that contradicts it is measured again.
+        self._hint = create_oracle(config, "lut") if self._paired is not None and r.table else None
         # Per group, the measured latency saving per unit of MAC saving at its last chosen cut: the paired search's
         # MAC hint is scaled by it, so later iterations start near the answer (only the cost depends on it).
         self._latency_per_mac: dict[str, float] = {}
@@ -204,6 +227,15 @@ class NetAdapt:
     def _min_width(self, group: ChannelGroup) -> int:
         """The narrowest width `group` may be cut to (before rounding up to its grid)."""
         return self._floors.get(group.name, self.na.min_channels)
+
+    def _narrowest(self, group: ChannelGroup) -> int:
+        """The narrowest width one iteration may cut `group` (at its current width) to: its floor, and with
+        netadapt.max_cut < 1 no more than that share of its channels at once (a step no group can make within
+        it is halved, as any step no group can make)."""
+        floor = self._min_width(group)
+        if self.na.max_cut < 1:
+            floor = max(floor, math.ceil(round((1 - self.na.max_cut) * group.width, 9)))
+        return floor
 
     def _floor_keys(self) -> str:
         return "netadapt.min_keep or netadapt.min_channels" if self.na.min_keep > 0 else "netadapt.min_channels"
@@ -290,19 +322,17 @@ class NetAdapt:
         for index, group in enumerate(groups):
             if sampler is not None:
                 required = (resource - target) / resource
-                mac_required = min(required / self._latency_per_mac.get(group.name, 1.0), 0.95)
-                hint = search_width(model, group, macs * (1 - mac_required), self._macs.resource,
-                                    self.na.granularity, self._min_width(group))
+                hint = self._width_hint(model, group, required, macs)
                 if lazy:
                     if hint is not None:
                         proposals.append(Proposal(iteration, group.name, index, hint.width, target))
                     continue
                 choice = search_width_paired(model, group, required, sampler, resource, self.na.granularity,
-                                             self._min_width(group), hint.width if hint is not None else None)
+                                             self._narrowest(group), hint.width if hint is not None else None)
                 if choice is not None:
                     self._learn_latency_per_mac(model, group, choice.width, macs, 1 - choice.resource / resource)
             else:
-                choice = search_width(model, group, target, price, self.na.granularity, self._min_width(group))
+                choice = search_width(model, group, target, price, self.na.granularity, self._narrowest(group))
             if choice is None:
                 continue
             if hasattr(self.oracle, "no_worse"):  # resource.targets: no target may go up
@@ -312,6 +342,43 @@ class NetAdapt:
                 self._target_values[(iteration, group.name, choice.width)] = self.oracle.values(pruned)
             proposals.append(Proposal(iteration, group.name, index, choice.width, choice.resource))
         return proposals
+
+    def _width_hint(self, model: nn.Module, group: ChannelGroup, required: float, macs: float):
+        """Where a paired width search for a cut saving `required` of `model`'s latency starts: the width this
+        machine's table says saves it (resource.table), else the MAC count scaled by the group's learned latency
+        per MAC."""
+        if self._hint is not None:
+            price = self._hint_price(model)
+            return search_width(model, group, price(model) * (1 - required), price, self.na.granularity,
+                                self._narrowest(group))
+        mac_required = min(required / self._latency_per_mac.get(group.name, 1.0), 0.95)
+        return search_width(model, group, macs * (1 - mac_required), self._macs.resource, self.na.granularity,
+                            self._narrowest(group))
+
+    def _hint_price(self, model: nn.Module) -> Callable[[nn.Module], float]:
+        pricer = self._hint.pricer_for(model)
+        return pricer if pricer is not None else self._hint.resource
+
+    def _table_saving(self, model: nn.Module, group: ChannelGroup, width: int) -> float:
+        """The saving this machine's table predicts for cutting `group` of `model` to `width`."""
+        price = self._hint_price(model)
+        return 1.0 - price(pruned_copy(model, group, width)) / price(model)
+
+    def _plausible(self, sampler: PairedSampler, model: nn.Module, groups: list[ChannelGroup], p: Proposal,
+                   verdict: PairedSaving, required: float) -> PairedSaving:
+        """`verdict`, or, where it contradicts this machine's table by more than TABLE_SAVING_TOLERANCE plus its
+        own bound, the verdict on twice the rounds (measured again, not believed)."""
+        if self._hint is None:
+            return verdict
+        predicted = self._table_saving(model, groups[p.group_index], p.width)
+        if abs(verdict.mean - predicted) <= TABLE_SAVING_TOLERANCE + verdict.bound:
+            return verdict
+        again = sampler.remeasure(lambda: pruned_copy(model, groups[p.group_index], p.width), (p.group, p.width),
+                                  required)
+        self._log(f"iteration {p.iteration}: {p.group}@{p.width} measured to save {verdict.mean:.1%}, the table "
+                  f"says {predicted:.1%}: measured again, {again.mean:.1%} +- {again.bound:.1%} over {again.rounds} "
+                  f"rounds")
+        return again
 
     def _learn_latency_per_mac(self, model: nn.Module, group: ChannelGroup, width: int, macs: float,
                                saving: float) -> None:
@@ -371,7 +438,8 @@ class NetAdapt:
         check = {"iteration": iteration, "budget_share": share, "measured_share": 1 - verdict.mean,
                  "bound": verdict.bound, "rounds": verdict.rounds, "resolved": verdict.resolved,
                  "meets": bool(verdict.meets)}
-        self._log(f"budget met on the table after {iteration} iterations; measured here at "
+        self._log(f"budget met {'by the paired estimates' if self._paired is not None else 'on the table'} after "
+                  f"{iteration} iterations; measured here at "
                   f"{check['measured_share']:.3f} of the reference against {share:.3f}: "
                   + ("confirmed" if verdict.meets else "not yet, pruning on"))
         write_json_atomic(path, checks + [check])
@@ -423,7 +491,10 @@ class NetAdapt:
             check_config_task(self.task, self.cfg)
         rd = RunDir(Path(out_dir))
         rd.prepare(resume=resume, force=force, config_text=dump_config(self.cfg))
-        rd.write_env(self.cfg.resource.threads)
+        rd.write_env(self.cfg.resource.threads, self._device().to_json())
+        table_device = self._table_device()
+        if table_device is not None and table_device.get("note"):
+            self._log(f"note: {table_device['note']}")
         bind = getattr(self.oracle, "bind", None)
         if bind is not None:
             bind(self.model)  # resource.targets: each budget against the reference
@@ -444,18 +515,16 @@ class NetAdapt:
         resource = initial
         try:
             for iteration in range(len(history), self.na.max_iterations + 1):
-                if checker is not None and history:
-                    # Measured: the current network again, paired with the reference, in this sitting.
-                    resource, check = self._remeasure(checker, current, initial, budget)
-                    within = check.meets
-                else:
-                    # Priced: the kept proposal's resource is the current network's.
-                    resource = float(history[-1]["resource"]) if history else initial
-                    within = resource <= budget
-                    if within and history and self._confirms_budget():
-                        stop_checker = stop_checker or self._sampler(reference, self._confirm_rule, self._confirmer)
-                        budget_check = self._check_stop(rd, stop_checker, current, iteration, initial, budget)
-                        within = budget_check["meets"]
+                # The kept proposal's resource is the current network's: priced by the oracle, or on a measured
+                # oracle its parent's less the saving measured paired with the parent (so it falls with every cut).
+                resource = float(history[-1]["resource"]) if history else initial
+                within = resource <= budget
+                if within and history and (checker is not None or self._confirms_budget()):
+                    # The stop is measured: the current network paired with the reference, in this sitting.
+                    stop_checker = checker or stop_checker or self._sampler(reference, self._confirm_rule,
+                                                                            self._confirmer)
+                    budget_check = self._check_stop(rd, stop_checker, current, iteration, initial, budget)
+                    within = budget_check["meets"]
                 if within:
                     stop = "budget met"
                     break
@@ -472,6 +541,8 @@ class NetAdapt:
                     self._log(f"iteration {iteration}: {stop}; stopping")
                     break
                 current, row, kept = row
+                if checker is not None:
+                    row.update(chained_interval(row, history[-1] if history else None))
                 release_freed_memory()  # the iteration's proposals are gone: hand their heap pages back
                 history.append(row)
                 prune_history.append([row["group"], int(row["width"]), kept])
@@ -638,7 +709,9 @@ class NetAdapt:
             row.update({f"resource_{name}": v for name, v in values(model).items()})
         if chosen in measured:  # both figures for the kept cut: what the oracle said, what this machine measured
             row.update(predicted_saving=(resource - chosen.resource) / resource, measured_saving=measured[chosen][0],
-                       confirmed=measured[chosen][1])
+                       confirmed=measured[chosen][1], saving_bound=measured[chosen][2])
+            if self._hint is not None:
+                row["table_saving"] = self._table_saving(current, groups[chosen.group_index], chosen.width)
         return model, row, kept
 
     def _evaluate(self, rd: RunDir, rows: list[dict], jobs: list[ProposalJob], context: IterationContext, best,
@@ -772,14 +845,15 @@ class NetAdapt:
                     break
                 group = groups[p.group_index]
                 choice = search_width_paired(current, group, required, sampler, resource, self.na.granularity,
-                                             self._min_width(group), p.width)
+                                             self._narrowest(group), p.width)
                 if choice is None:
                     continue
                 self._learn_latency_per_mac(current, group, choice.width, macs, 1 - choice.resource / resource)
                 q = Proposal(p.iteration, p.group, p.group_index, choice.width, choice.resource)
                 verdict = confirm.saving(lambda q=q: pruned_copy(current, groups[q.group_index], q.width),
                                          (q.group, q.width), required)
-                measured[q] = (verdict.mean, verdict.meets)
+                verdict = self._plausible(confirm, current, groups, q, verdict, required)
+                measured[q] = (verdict.mean, verdict.meets, verdict.bound)
                 if verdict.meets:
                     keep.append(q)
             if measured:
@@ -810,7 +884,7 @@ class NetAdapt:
                 break
             verdict = sampler.saving(lambda p=p: pruned_copy(current, groups[p.group_index], p.width),
                                      (p.group, p.width), required)
-            measured[p] = (verdict.mean, verdict.meets)
+            measured[p] = (verdict.mean, verdict.meets, verdict.bound)
             if verdict.meets:
                 keep.append(p)
         if not keep:
@@ -840,11 +914,53 @@ class NetAdapt:
         return LatencyOracle(tuple(self.cfg.input_size), backend=r.backend, device=r.device, threads=r.threads,
                              warmup=r.warmup, repeats=r.repeats)
 
-    def _measured_latency(self, reference: nn.Module, final: nn.Module) -> tuple[float, float]:
-        """Reference and final network timed end to end, interleaved, under the configured runtime and threads."""
-        models = [copy.deepcopy(reference).cpu().eval(), copy.deepcopy(final).cpu().eval()]
-        before, after = self._timer().measure_many(models)
-        return before.median_ms, after.median_ms
+    def _device(self) -> DeviceFingerprint:
+        """The device this machine's timing runs on: the configured runtime, device and threads."""
+        r = self.cfg.resource
+        return device_fingerprint(r.backend, r.device, r.threads)
+
+    def _table_device(self) -> dict | None:
+        """A table oracle's table against this machine's device (netadapt.oracles.lut), or None."""
+        report = getattr(self.oracle, "device_report", None)
+        return report() if report is not None else None
+
+    def _deployed_test(self, rd: RunDir, final_test: dict) -> dict | None:
+        """The final network's test metrics as deployed: final.onnx under the runtime it was timed in, beside
+        PyTorch's, with the difference (None where the timing runtime runs no ONNX, e.g. torch)."""
+        runtime = self.cfg.resource.backend
+        if runtime not in DEPLOY_RUNTIMES:
+            return None
+        model = deployed_model(rd.file("final.onnx"), runtime, self.cfg.resource.threads, self.cfg.resource.device)
+        try:
+            metrics = self.task.evaluate(model, "test", device="cpu")
+        except ConfigError as error:  # data at another size than the export's input_size
+            return {"runtime": model.runtime, "skipped": str(error)}
+        return {"runtime": model.runtime, "metrics": metrics,
+                "difference": {k: metrics[k] - final_test[k] for k in metrics if k in final_test}}
+
+    def _measured_latency(self, reference: nn.Module, *others: nn.Module) -> list[float]:
+        """Reference and the other networks timed end to end, interleaved, under the configured runtime and
+        threads: their median ms."""
+        models = [copy.deepcopy(m).cpu().eval() for m in (reference, *others)]
+        return [timing.median_ms for timing in self._timer().measure_many(models)]
+
+    def _uniform_counterpart(self, reference: nn.Module, current: nn.Module) -> tuple[nn.Module, dict]:
+        """netadapt.compare_uniform: the uniform network at the final network's price (this machine's table on a
+        measured oracle with one), given the final's long-term fine-tune, with its test metrics."""
+        price = self._hint_price(current) if self._hint is not None else self._resource
+        if self._paired is not None and self._hint is None:
+            price = self._macs.resource  # no absolute readings on a measured oracle: matched on MACs
+        example = self.example.to(self.device)
+        counterpart = uniform_counterpart(reference, example, price, price(current), self.na.granularity,
+                                          self.na.min_channels, self.na.exclude)
+        model = counterpart.model
+        self._log(f"uniform x{counterpart.scale:g} at the final network's price: long-term fine-tune "
+                  f"({self.na.long_term.steps} steps)")
+        finetune(model, self.task, self.na.long_term, device=self.device, seed=self.cfg.seed + 1,
+                 workers=self.cfg.data.workers, progress=self.progress, teacher=reference, desc="uniform")
+        metrics = self.task.evaluate(model, "test", device=self.device)
+        return model, {"scale": counterpart.scale, "resource": counterpart.resource, "test_metrics": metrics,
+                       "test": metrics[self.task.metric]}
 
     def _uniform_baseline(self, rd: RunDir, reference: nn.Module, initial: float) -> list[dict]:
         """Uniformly scaled networks, each given one short-term fine-tune, scored on val (for the trajectory).
@@ -909,7 +1025,8 @@ class NetAdapt:
             manifest["model_widths"] = list(current.widths)
         rd.write_widths(manifest)
         baseline = self._uniform_baseline(rd, reference, initial)
-        latency = self._measured_latency(reference, current)
+        uniform = self._uniform_counterpart(reference, current) if self.na.compare_uniform else None
+        latency = self._measured_latency(reference, current, *([uniform[0]] if uniform else []))
         summary = {
             "oracle": self.oracle.name, "unit": self.oracle.unit, "target": oracle_target(self.oracle),
             "resource_before": initial,
@@ -919,8 +1036,19 @@ class NetAdapt:
             "test_before": reference_test["test"], "test_after": final_test,
             "val_before": reference_test["val"], "uniform_baseline": baseline,
             "latency_before_ms": latency[0], "latency_after_ms": latency[1],
-            "latency_measured_on": self._timer().target,
+            "latency_measured_on": self._timer().target, "device": self._device().to_json(),
         }
+        if uniform is not None:
+            summary["ship"] = ship_verdict(self.task.metric, self.higher_is_better,
+                                           {"test": final_test[self.task.metric], "latency_ms": latency[1]},
+                                           {**uniform[1], "latency_ms": latency[2]})
+            self._log(summary["ship"]["sentence"])
+        deployed = self._deployed_test(rd, final_test)
+        if deployed is not None:
+            summary["test_after_deployed"] = deployed
+        table_device = self._table_device()
+        if table_device is not None:
+            summary["table_device"] = table_device
         if budget_check is not None:
             summary["budget_check"] = budget_check
         if hasattr(self.oracle, "summary"):  # resource.targets: each before, after and against its budget

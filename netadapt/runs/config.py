@@ -212,6 +212,7 @@ class NetAdaptConfig:
     granularity: int = field(default=8, metadata={"min": 1})
     min_channels: int = field(default=8, metadata={"min": 1})
     min_keep: float = field(default=0.0, metadata={"min": 0, "max": 1})
+    max_cut: float = field(default=1.0, metadata={"min": 0, "min_exclusive": True, "max": 1})
     initial_reduction: float = field(default=0.025, metadata={"min": 0, "min_exclusive": True, "max": 1})
     decay: float = field(default=0.96, metadata={"min": 0, "min_exclusive": True, "max": 1})
     max_iterations: int = field(default=60, metadata={"min": 1})
@@ -226,6 +227,7 @@ class NetAdaptConfig:
     long_term: TrainConfig = field(default_factory=lambda: TrainConfig(steps=2000))
     refine: RefineConfig = field(default_factory=RefineConfig)
     uniform_baseline: tuple[float, ...] = field(default=(), metadata={"min": 0, "min_exclusive": True, "max": 1})
+    compare_uniform: bool = False
 
     def __post_init__(self):
         if self.refine.top == 1:
