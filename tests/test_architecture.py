@@ -22,7 +22,7 @@ def lint_imports(root: Path) -> subprocess.CompletedProcess:
 def test_every_import_contract_is_kept():
     proc = lint_imports(REPO)
     assert proc.returncode == 0, proc.stdout + proc.stderr
-    assert "Contracts: 6 kept, 0 broken." in proc.stdout
+    assert "Contracts: 7 kept, 0 broken." in proc.stdout
 
 
 def test_an_import_of_a_model_family_into_the_engine_breaks_a_contract_naming_it(tmp_path):
@@ -37,6 +37,33 @@ def test_an_import_of_a_model_family_into_the_engine_breaks_a_contract_naming_it
     assert proc.returncode == 1
     assert "netadapt.pruning is not allowed to import netadapt.models:" in proc.stdout
     assert f"netadapt.pruning.engine -> netadapt.models.fastdepth (l.{line})" in proc.stdout
+
+
+def test_an_import_of_a_model_family_into_latency_measurement_breaks_a_contract_naming_it(tmp_path):
+    shutil.copytree(REPO / "netadapt", tmp_path / "netadapt", ignore=shutil.ignore_patterns("__pycache__"))
+    shutil.copy(REPO / "pyproject.toml", tmp_path / "pyproject.toml")
+    roofline = tmp_path / "netadapt" / "latency" / "roofline.py"
+    text = roofline.read_text()
+    anchor = "from netadapt.latency.onnx_graph import"
+    roofline.write_text(text.replace(anchor, "from netadapt.models.fastdepth import FastDepth  # noqa\n" + anchor, 1))
+    line = roofline.read_text().splitlines().index("from netadapt.models.fastdepth import FastDepth  # noqa") + 1
+    proc = lint_imports(tmp_path)
+    assert proc.returncode == 1
+    assert "netadapt.latency is not allowed to import netadapt.models:" in proc.stdout
+    assert f"netadapt.latency.roofline -> netadapt.models.fastdepth (l.{line})" in proc.stdout
+
+
+def test_the_measuring_layers_take_typed_sections_of_the_run_config_not_any():
+    untyped = []
+    for path in sorted(p for layer in ("latency", "oracles") for p in (REPO / "netadapt" / layer).rglob("*.py")):
+        for node in ast.walk(ast.parse(path.read_text())):
+            if not isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)):
+                continue
+            for arg in [*node.args.posonlyargs, *node.args.args, *node.args.kwonlyargs]:
+                loose = arg.annotation is None or ast.unparse(arg.annotation) == "Any"
+                if arg.arg in ("cfg", "config", "run_config", "setup") and loose:
+                    untyped.append(f"{path.relative_to(REPO)}:{node.lineno} {node.name}({arg.arg})")
+    assert untyped == []
 
 
 def test_no_module_of_the_package_is_in_an_import_circle():

@@ -324,11 +324,11 @@ def test_rebuild_does_not_reuse_entries_timed_on_another_clock_or_another_device
     table_meta = meta(backend_version=_backend_version("onnxruntime"), signature_clock="wall",
                       fingerprint=here.to_json(), align=BuildOptions().resolved().align)
     LatencyTable(table_meta, [entry(dw(16), 1.0)]).write(tmp_path / "t.csv")
-    assert _reusable(tmp_path / "t.csv", BuildOptions(signature_clock="wall"), cfg)
-    assert _reusable(tmp_path / "t.csv", BuildOptions(signature_clock="kernel"), cfg) == {}
+    assert _reusable(tmp_path / "t.csv", BuildOptions(signature_clock="wall"), tuple(cfg.input_size))
+    assert _reusable(tmp_path / "t.csv", BuildOptions(signature_clock="kernel"), tuple(cfg.input_size)) == {}
     other = dataclasses.replace(here, cpu_model="another CPU").to_json()  # measured on another machine
     LatencyTable(dataclasses.replace(table_meta, fingerprint=other), [entry(dw(16), 1.0)]).write(tmp_path / "t.csv")
-    assert _reusable(tmp_path / "t.csv", BuildOptions(signature_clock="wall"), cfg) == {}
+    assert _reusable(tmp_path / "t.csv", BuildOptions(signature_clock="wall"), tuple(cfg.input_size)) == {}
 
 
 def _profile(runs):

@@ -25,6 +25,7 @@ import numpy as np
 from netadapt.errors import ConfigError
 from netadapt.io import write_json_atomic
 from netadapt.latency.fingerprint import device_fingerprint
+from netadapt.latency.settings import DEFAULT_MEASUREMENT, MeasurementSettings, ModelSetup, TableSetup
 from netadapt.latency.shapes import ShapeSpace, WidthsTemplate, config_space, space_template
 from netadapt.latency.signatures import SIGNATURE_FIELDS, LayerSignature
 from netadapt.latency.table import (
@@ -49,16 +50,16 @@ __all__ = ["build_lut", "BuildOptions", "BuildReport", "model_builder", "model_t
 
 @dataclass(frozen=True)
 class BuildOptions:
-    """How a table is built; backend, device and threads default to the config's `resource` section."""
+    """How a table is built; the timing keys default to the config's `resource` section (`from_config`)."""
 
-    backend: str = "onnxruntime"
-    device: str = "cpu"
-    threads: int = 2
+    backend: str = DEFAULT_MEASUREMENT.backend
+    device: str = DEFAULT_MEASUREMENT.device
+    threads: int = DEFAULT_MEASUREMENT.threads
     granularity: int = 8
     grid_points: int = 8
     align: int = 0  # channels per block of the runtime's blocked layout; 0: this processor's (16 with AVX-512)
-    warmup: int = 10
-    repeats: int = 60
+    warmup: int = DEFAULT_MEASUREMENT.warmup
+    repeats: int = DEFAULT_MEASUREMENT.repeats
     rounds: int = 3
     calibration_networks: int = 24
     calibration_rounds: int = 6
@@ -66,12 +67,17 @@ class BuildOptions:
     signature_clock: str = "kernel"  # ONNX Runtime: profiler kernel time; torch always times wall clock
 
     @classmethod
-    def from_config(cls, cfg: Any, **overrides: Any) -> "BuildOptions":
-        res = cfg.resource
-        values = {k: getattr(res, k) for k in ("backend", "device", "threads", "repeats", "warmup") if hasattr(res, k)}
-        netadapt = getattr(cfg, "netadapt", None)
-        if netadapt is not None and hasattr(netadapt, "granularity"):
-            values["granularity"] = netadapt.granularity
+    def from_config(cls, setup: TableSetup, **overrides: Any) -> "BuildOptions":
+        """The options `setup`'s `resource:` timing keys and `netadapt.granularity` give, with `overrides` (those
+        not None) on top."""
+        given = {k: v for k, v in overrides.items() if v is not None}
+        return cls.from_settings(MeasurementSettings.of(setup.resource),
+                                 **{"granularity": setup.netadapt.granularity, **given})
+
+    @classmethod
+    def from_settings(cls, measurement: MeasurementSettings, **overrides: Any) -> "BuildOptions":
+        """The options timing under `measurement`, with `overrides` (those not None) on top."""
+        values: dict[str, Any] = dataclasses.asdict(measurement)
         values.update({k: v for k, v in overrides.items() if v is not None})
         return cls(**values)
 
@@ -98,42 +104,42 @@ class BuildReport:
 
 
 # ---- the model's widths ------------------------------------------------------------------------------------
-def _space(cfg: Any, space: ShapeSpace | None) -> ShapeSpace:
+def _space(setup: ModelSetup, space: ShapeSpace | None) -> ShapeSpace:
     """`space`, or the config's own (a model whose builder takes widths); an error naming the fix otherwise."""
-    found = space if space is not None else config_space(cfg)
+    found = space if space is not None else config_space(setup)
     if found is None:
-        raise ConfigError(f"model: {_model_text(cfg)} cannot be rebuilt from model.widths; "
+        raise ConfigError(f"model: {_model_text(setup)} cannot be rebuilt from model.widths; "
                           f"pass its channel groups as the shape space (netadapt build-lut does: "
                           f"netadapt.pruning.shapes.group_space(model, example))")
     return found
 
 
-def reference_widths(cfg: Any, space: ShapeSpace | None = None) -> tuple[int, ...] | None:
+def reference_widths(setup: ModelSetup, space: ShapeSpace | None = None) -> tuple[int, ...] | None:
     """The configured model's widths (the starting point pruning shrinks from), or None if it has none."""
-    found = space if space is not None else config_space(cfg)
+    found = space if space is not None else config_space(setup)
     return found.widths if found is not None else None
 
 
-def couple_widths(cfg: Any, space: ShapeSpace | None = None) -> Callable[[list[int]], list[int]]:
+def couple_widths(setup: ModelSetup, space: ShapeSpace | None = None) -> Callable[[list[int]], list[int]]:
     """A function making a widths list valid for the model (e.g. equal widths across FastDepth's skip-adds)."""
-    return _space(cfg, space).couple
+    return _space(setup, space).couple
 
 
-def model_builder(cfg: Any, space: ShapeSpace | None = None) -> Callable[[tuple[int, ...]], Any]:
+def model_builder(setup: ModelSetup, space: ShapeSpace | None = None) -> Callable[[tuple[int, ...]], Any]:
     """A function building the configured model at a widths tuple (untrained), for timing whole networks."""
-    return _space(cfg, space).build
+    return _space(setup, space).build
 
 
-def model_template(cfg: Any, space: ShapeSpace | None = None) -> WidthsTemplate | None:
+def model_template(setup: ModelSetup, space: ShapeSpace | None = None) -> WidthsTemplate | None:
     """The configured model's signatures tied to its widths, or None for a model without a shape space."""
-    found = space if space is not None else config_space(cfg)
-    return space_template(found, tuple(cfg.input_size)) if found is not None else None
+    found = space if space is not None else config_space(setup)
+    return space_template(found, tuple(setup.input_size)) if found is not None else None
 
 
-def random_widths(cfg: Any, rng: np.random.Generator, granularity: int = 8,
+def random_widths(setup: ModelSetup, rng: np.random.Generator, granularity: int = 8,
                   low: float = 0.25, space: ShapeSpace | None = None) -> tuple[int, ...]:
     """A random pruned shape: a global keep ratio in [low, 1] jittered per width, on the granularity grid."""
-    found = _space(cfg, space)
+    found = _space(setup, space)
     level = rng.uniform(low, 1.0)
     out = []
     for w in found.widths:
@@ -218,15 +224,15 @@ def signature_clock(opts: BuildOptions) -> str:
     return opts.signature_clock if opts.signature_clock in get_runtime(opts.backend).clocks else "wall"
 
 
-def measure_networks(cfg: Any, widths_list: list[tuple[int, ...]], opts: BuildOptions, chunk: int = 12,
+def measure_networks(setup: ModelSetup, widths_list: list[tuple[int, ...]], opts: BuildOptions, chunk: int = 12,
                      space: ShapeSpace | None = None) -> list[float]:
     """Median end-to-end latency (ms) of the configured model at each widths, timed interleaved in chunks."""
-    build = model_builder(cfg, space)
+    build = model_builder(setup, space)
     runtime = get_runtime(opts.backend)
     out: list[float] = []
     for start in range(0, len(widths_list), chunk):
         models = [build(w) for w in widths_list[start:start + chunk]]
-        timings = runtime.time_networks(models, tuple(cfg.input_size), opts.threads, opts.device, opts.warmup,
+        timings = runtime.time_networks(models, tuple(setup.input_size), opts.threads, opts.device, opts.warmup,
                                         opts.repeats, opts.rounds)
         out += [t.median_ms for t in timings]
     return out
@@ -239,26 +245,26 @@ NETWORK_CALLS_PER_ROUND = 60
 NETWORK_BLOCK_WARMUP = 20
 
 
-def network_samples(cfg: Any, widths_list: list[tuple[int, ...]], opts: BuildOptions, rounds: int,
+def network_samples(setup: ModelSetup, widths_list: list[tuple[int, ...]], opts: BuildOptions, rounds: int,
                     calls_per_round: int = NETWORK_CALLS_PER_ROUND, space: ShapeSpace | None = None,
                     block_warmup: int = NETWORK_BLOCK_WARMUP) -> list[list[list[float]]]:
     """Wall-time samples [network][round][call] (ms) of the configured model at each widths, all timed round-robin
     in one set, so a drift of the shared machine touches every network alike. Each round runs each network for
     `block_warmup` untimed calls, then `calls_per_round` timed ones."""
-    build = model_builder(cfg, space)
+    build = model_builder(setup, space)
     models = [build(w) for w in widths_list]
     per_block = calls_per_round + block_warmup
-    samples = get_runtime(opts.backend).network_samples(models, tuple(cfg.input_size), opts.threads, opts.device,
+    samples = get_runtime(opts.backend).network_samples(models, tuple(setup.input_size), opts.threads, opts.device,
                                                         opts.warmup, rounds * per_block, rounds)
     return [[block[block_warmup:] for block in net] for net in samples]
 
 
-def calibration_widths(cfg: Any, count: int, seed: int, granularity: int, space: ShapeSpace | None = None
+def calibration_widths(setup: ModelSetup, count: int, seed: int, granularity: int, space: ShapeSpace | None = None
                        ) -> list[tuple[int, ...]]:
     """The reference shape plus `count` random pruned shapes (seeded apart from any validation draw)."""
     rng = np.random.default_rng(seed)
-    found = _space(cfg, space)
-    return [found.widths] + [random_widths(cfg, rng, granularity, space=found) for _ in range(count)]
+    found = _space(setup, space)
+    return [found.widths] + [random_widths(setup, rng, granularity, space=found) for _ in range(count)]
 
 
 def _loo_mape(x: np.ndarray, y: np.ndarray) -> float:
@@ -309,39 +315,39 @@ def fit_calibration(table: LatencyTable, networks: list[tuple[list[LayerSignatur
 
 
 # ---- building -----------------------------------------------------------------------------------------------
-def default_table_path(cfg: Any, opts: BuildOptions) -> Path:
-    h, w = cfg.input_size
-    return Path("latency_tables") / f"{cfg.name}-{opts.backend}-{opts.device}-{opts.threads}t-{h}x{w}.csv"
+def default_table_path(setup: ModelSetup, opts: BuildOptions) -> Path:
+    h, w = setup.input_size
+    return Path("latency_tables") / f"{setup.name}-{opts.backend}-{opts.device}-{opts.threads}t-{h}x{w}.csv"
 
 
 def _backend_version(backend: str) -> str:
     return get_runtime(backend).version()
 
 
-def _options_text(cfg: Any) -> str:
-    options = cfg.model.options
+def _options_text(setup: ModelSetup) -> str:
+    options = setup.model.options
     return ", ".join(f"{k}={v}" for k, v in dataclasses.asdict(options).items()) if options is not None else ""
 
 
-def _model_text(cfg: Any) -> str:
+def _model_text(setup: ModelSetup) -> str:
     """The configured model in words: `fastdepth(encoder=..., ...)`, or the factory that builds it."""
-    if cfg.model.factory is not None:
-        return f"model.factory {cfg.model.factory}"
-    return f"{cfg.model.name}({_options_text(cfg)})"
+    if setup.model.factory is not None:
+        return f"model.factory {setup.model.factory}"
+    return f"{setup.model.name}({_options_text(setup)})"
 
 
-def model_summary(cfg: Any, space: ShapeSpace | None = None) -> str:
-    return f"{_model_text(cfg)} {_space(cfg, space).description}"
+def model_summary(setup: ModelSetup, space: ShapeSpace | None = None) -> str:
+    return f"{_model_text(setup)} {_space(setup, space).description}"
 
 
-def _meta(cfg: Any, opts: BuildOptions, method: str, how: str, space: ShapeSpace | None = None,
+def _meta(setup: ModelSetup, opts: BuildOptions, method: str, how: str, space: ShapeSpace | None = None,
           **extra: Any) -> TableMeta:
     here = device_fingerprint(opts.backend, opts.device, opts.threads)
     values = dict(name="", backend=opts.backend, backend_version=_backend_version(opts.backend),
-                  device=opts.device, threads=opts.threads, input_size=tuple(cfg.input_size),
+                  device=opts.device, threads=opts.threads, input_size=tuple(setup.input_size),
                   granularity=opts.granularity, align=opts.align, method=method, how=how,
                   date=time.strftime("%Y-%m-%dT%H:%M:%S%z"),
-                  machine=here.describe(), fingerprint=here.to_json(), model=model_summary(cfg, space),
+                  machine=here.describe(), fingerprint=here.to_json(), model=model_summary(setup, space),
                   measurement={"warmup": opts.warmup, "repeats": opts.repeats, "rounds": opts.rounds,
                                "grid_points": opts.grid_points,
                                "signature_sessions": _SESSIONS[signature_clock(opts)]},
@@ -360,7 +366,8 @@ _CLOCK_WORDS = {"kernel": "the runtime's per-node kernel time, layout reorders e
                 "wall": "wall time of the run call"}
 
 
-def _reusable(path: Path, opts: BuildOptions, cfg: Any) -> dict[LayerSignature, TableEntry]:
+def _reusable(path: Path, opts: BuildOptions, input_size: tuple[int, int]
+              ) -> dict[LayerSignature, TableEntry]:
     """Entries of an existing table at `path` measured on this very device (fingerprint), under the same runtime,
     threads, size and channel block."""
     opts = opts.resolved()
@@ -372,14 +379,14 @@ def _reusable(path: Path, opts: BuildOptions, cfg: Any) -> dict[LayerSignature, 
     here = device_fingerprint(opts.backend, opts.device, opts.threads)
     same = (m.method == "measured" and m.backend == opts.backend and m.device == opts.device
             and m.fingerprint.get("key") == here.key and m.align == opts.align
-            and m.threads == opts.threads and tuple(m.input_size) == tuple(cfg.input_size)
+            and m.threads == opts.threads and tuple(m.input_size) == tuple(input_size)
             and m.backend_version == _backend_version(opts.backend)
             and m.signature_clock == signature_clock(opts)
             and m.measurement.get("signature_sessions", "interleaved") == _SESSIONS[signature_clock(opts)])
     return dict(old.entries) if same else {}
 
 
-def build_table(cfg: Any, opts: BuildOptions, out: str | Path | None = None,
+def build_table(setup: ModelSetup, opts: BuildOptions, out: str | Path | None = None,
                 progress: Callable[[str], None] | None = None, space: ShapeSpace | None = None
                 ) -> tuple[LatencyTable, BuildReport]:
     """Measure (or reuse) every reachable signature, fit the calibration, write the table; return it.
@@ -388,25 +395,25 @@ def build_table(cfg: Any, opts: BuildOptions, out: str | Path | None = None,
     for any other prunable model)."""
     started = time.perf_counter()
     opts = opts.resolved()
-    space = _space(cfg, space)
-    template = _template(cfg, space)
-    path = Path(out) if out is not None else default_table_path(cfg, opts)
+    space = _space(setup, space)
+    template = _template(setup, space)
+    path = Path(out) if out is not None else default_table_path(setup, opts)
     sigs = enumerate_signatures(template, space.widths, opts.granularity, opts.grid_points, opts.align)
-    cached = _reusable(path, opts, cfg)  # only a table measured on this very device
+    cached = _reusable(path, opts, tuple(setup.input_size))  # only a table measured on this very device
     todo = [s for s in sigs if s not in cached]
     entries = [cached[s] for s in sigs if s in cached] + _timing_entries(todo, opts, progress=progress)
-    networks = calibration_widths(cfg, opts.calibration_networks, opts.seed, opts.granularity, space)
+    networks = calibration_widths(setup, opts.calibration_networks, opts.seed, opts.granularity, space)
     if progress is not None:
         progress(f"whole networks for calibration: {len(networks)}")
     # round-robin over all of them: a load drift touches every network alike
-    samples = network_samples(cfg, networks, opts, opts.calibration_rounds, space=space)
+    samples = network_samples(setup, networks, opts, opts.calibration_rounds, space=space)
     measured = [float(np.median([v for block in s for v in block])) for s in samples]
     how = _HOW_MEASURED.format(repeats=opts.repeats, warmup=opts.warmup, networks=len(networks),
                                clock=_CLOCK_WORDS[signature_clock(opts)],
                                protocol=_BUILD_PROTOCOL.format(rounds=opts.calibration_rounds,
                                                                block_warmup=NETWORK_BLOCK_WARMUP,
                                                                calls=NETWORK_CALLS_PER_ROUND))
-    table = LatencyTable(_meta(cfg, opts, "measured", how, space), entries)
+    table = LatencyTable(_meta(setup, opts, "measured", how, space), entries)
     calibration = fit_calibration(table, [(template.signatures_for(w), ms) for w, ms in zip(networks, measured)])
     seconds = time.perf_counter() - started
     table = LatencyTable(dataclasses.replace(table.meta, calibration=calibration, build_seconds=round(seconds, 1)),
@@ -418,17 +425,18 @@ def build_table(cfg: Any, opts: BuildOptions, out: str | Path | None = None,
     return table, report
 
 
-def _template(cfg: Any, space: ShapeSpace) -> WidthsTemplate:
-    template = space_template(space, tuple(cfg.input_size))
+def _template(setup: ModelSetup, space: ShapeSpace) -> WidthsTemplate:
+    template = space_template(space, tuple(setup.input_size))
     if template is None:
-        raise ConfigError(f"model: the signatures of {_model_text(cfg)} could not be tied to "
+        raise ConfigError(f"model: the signatures of {_model_text(setup)} could not be tied to "
                           f"its {space.slots} (a probe network's channel counts were ambiguous); price this "
                           f"model with resource.oracle=latency")
     return template
 
 
-def build_lut(cfg: Any, out: str | Path | None = None, *, backend: str | None = None, device: str | None = None,
-              threads: int | None = None, progress: Callable[[str], None] | None = None) -> LatencyTable:
+def build_lut(setup: TableSetup, out: str | Path | None = None, *, backend: str | None = None,
+              device: str | None = None, threads: int | None = None,
+              progress: Callable[[str], None] | None = None) -> LatencyTable:
     """`netadapt build-lut` from Python: measure the configured model's layer signatures on this machine.
 
     Backend, device and threads default to the config's `resource:` section; `out` to
@@ -437,8 +445,8 @@ def build_lut(cfg: Any, out: str | Path | None = None, *, backend: str | None = 
         >>> cfg = netadapt.load_config("experiments/unet-seg-quick.yaml")
         >>> table = netadapt.latency.build_lut(cfg, "latency_tables/my-table.csv")   # doctest: +SKIP
     """
-    opts = BuildOptions.from_config(cfg, backend=backend, device=device, threads=threads)
-    table, _ = build_table(cfg, opts, out, progress=progress)
+    opts = BuildOptions.from_config(setup, backend=backend, device=device, threads=threads)
+    table, _ = build_table(setup, opts, out, progress=progress)
     return table
 
 
@@ -458,7 +466,7 @@ calibration. manifest.json lists them all.
 """
 
 
-def write_bundle(cfg: Any, opts: BuildOptions, folder: str | Path, space: ShapeSpace | None = None) -> Path:
+def write_bundle(setup: ModelSetup, opts: BuildOptions, folder: str | Path, space: ShapeSpace | None = None) -> Path:
     """Write the signature models, whole calibration networks, manifest and measuring script to `folder`."""
     from netadapt.latency.runtimes import ort_timer
     from netadapt.latency.runtimes.onnx import export_onnx, signature_onnx
@@ -466,8 +474,8 @@ def write_bundle(cfg: Any, opts: BuildOptions, folder: str | Path, space: ShapeS
     if opts.backend != "onnxruntime":
         raise ConfigError("--bundle: a bundle is measured with ONNX Runtime; use --backend onnxruntime")
     opts = dataclasses.replace(opts, align=opts.align or 16)  # the device's block is not known here
-    space = _space(cfg, space)
-    template = _template(cfg, space)
+    space = _space(setup, space)
+    template = _template(setup, space)
     folder = Path(folder)
     (folder / "blocks").mkdir(parents=True, exist_ok=True)
     (folder / "networks").mkdir(parents=True, exist_ok=True)
@@ -477,17 +485,17 @@ def write_bundle(cfg: Any, opts: BuildOptions, folder: str | Path, space: ShapeS
         name = f"blocks/{i:05d}.onnx"
         _write_bytes(folder / name, signature_onnx(sig))
         entries.append({"kind": "signature", "file": name, "signature": sig.to_row()})
-    for i, widths in enumerate(calibration_widths(cfg, opts.calibration_networks, opts.seed, opts.granularity,
+    for i, widths in enumerate(calibration_widths(setup, opts.calibration_networks, opts.seed, opts.granularity,
                                                   space)):
         name = f"networks/{i:03d}.onnx"
-        _write_bytes(folder / name, export_onnx(space.build(widths), tuple(cfg.input_size)))
+        _write_bytes(folder / name, export_onnx(space.build(widths), tuple(setup.input_size)))
         entries.append({"kind": "network", "file": name, "widths": list(widths)})
-    manifest = {"name": cfg.name, "input_size": list(cfg.input_size), "threads": opts.threads,
-                "granularity": opts.granularity, "model": model_summary(cfg, space), "entries": entries}
+    manifest = {"name": setup.name, "input_size": list(setup.input_size), "threads": opts.threads,
+                "granularity": opts.granularity, "model": model_summary(setup, space), "entries": entries}
     write_json_atomic(folder / "manifest.json", manifest)
     shutil.copyfile(ort_timer.__file__, folder / "measure.py")
-    h, w = cfg.input_size
-    (folder / "README.txt").write_text(_BUNDLE_README.format(name=cfg.name, h=h, w=w, threads=opts.threads))
+    h, w = setup.input_size
+    (folder / "README.txt").write_text(_BUNDLE_README.format(name=setup.name, h=h, w=w, threads=opts.threads))
     return folder
 
 
@@ -513,7 +521,7 @@ def _read_measured_csv(path: Path) -> tuple[dict, list[dict]]:
     return header, rows
 
 
-def import_measurements(cfg: Any, csv_path: str | Path, out: str | Path | None = None,
+def import_measurements(setup: ModelSetup, csv_path: str | Path, out: str | Path | None = None,
                         opts: BuildOptions | None = None, space: ShapeSpace | None = None
                         ) -> tuple[LatencyTable, BuildReport]:
     """Turn a bundle's measured CSV into a calibrated table; its header's runtime and threads are recorded."""
@@ -523,8 +531,8 @@ def import_measurements(cfg: Any, csv_path: str | Path, out: str | Path | None =
     opts = dataclasses.replace(opts or BuildOptions(), backend=header["backend"], device=header["device"],
                                threads=int(header["threads"]))
     opts = dataclasses.replace(opts, align=opts.align or 16)  # measured on another device: its block is unknown
-    space = _space(cfg, space)
-    template = _template(cfg, space)
+    space = _space(setup, space)
+    template = _template(setup, space)
     entries, networks = [], []
     for row in rows:
         timing = (float(row["median_ms"]), float(row["p10_ms"]), float(row["p90_ms"]), int(row["repeats"]))
@@ -537,12 +545,12 @@ def import_measurements(cfg: Any, csv_path: str | Path, out: str | Path | None =
     how = ("imported from a measuring bundle run on the device: " + _HOW_MEASURED.format(
         repeats=header.get("repeats", "?"), warmup=header.get("warmup", "?"), networks=len(networks),
         clock=_CLOCK_WORDS.get(clock, clock), protocol="as the bundle's measure.py times them"))
-    meta = _meta(cfg, opts, "measured", how, space, backend_version=header["backend_version"],
+    meta = _meta(setup, opts, "measured", how, space, backend_version=header["backend_version"],
                  machine=header.get("machine", ""), date=header.get("date", ""), signature_clock=clock)
     table = LatencyTable(meta, entries)
     calibration = fit_calibration(table, networks) if networks else Calibration()
     table = table.with_calibration(calibration)
-    path = Path(out) if out is not None else default_table_path(cfg, opts)
+    path = Path(out) if out is not None else default_table_path(setup, opts)
     written, _ = table.write(path)
     table = LatencyTable.read(written)
     report = BuildReport(str(written), len(entries), len(entries), 0, len(networks),

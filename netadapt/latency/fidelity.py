@@ -32,6 +32,7 @@ from netadapt.latency.build_lut import (
     random_widths,
     reference_widths,
 )
+from netadapt.latency.settings import ModelSetup
 from netadapt.latency.shapes import ShapeSpace
 from netadapt.latency.table import LatencyTable
 
@@ -149,11 +150,11 @@ def fidelity_metrics(result: FidelityResult, predictor: str) -> dict[str, float]
     }
 
 
-def one_group_neighbours(cfg: Any, widths: tuple[int, ...], rng: np.random.Generator, count: int,
+def one_group_neighbours(setup: ModelSetup, widths: tuple[int, ...], rng: np.random.Generator, count: int,
                          granularity: int = 8, fraction: float = 0.25, space: ShapeSpace | None = None
                          ) -> list[tuple[int, ...]]:
     """`count` shapes that each prune one channel group of `widths` by about `fraction` (a NetAdapt step)."""
-    couple = couple_widths(cfg, space)
+    couple = couple_widths(setup, space)
     free = [i for i in range(len(widths)) if widths[i] > granularity
             and tuple(couple([w - granularity if j == i else w for j, w in enumerate(widths)])) != tuple(widths)]
     out = []
@@ -164,39 +165,39 @@ def one_group_neighbours(cfg: Any, widths: tuple[int, ...], rng: np.random.Gener
     return out
 
 
-def validation_shapes(cfg: Any, n: int, granularity: int = 8, neighbours: int = 2, seed: int = VALIDATION_SEED,
+def validation_shapes(setup: ModelSetup, n: int, granularity: int = 8, neighbours: int = 2, seed: int = VALIDATION_SEED,
                       space: ShapeSpace | None = None
                       ) -> tuple[list[tuple[int, ...]], list[list[tuple[int, ...]]]]:
     """The n random pruned shapes a validation measures and, for each, its one-group-pruned neighbours."""
     rng = np.random.default_rng(seed)
-    parents = [random_widths(cfg, rng, granularity, space=space) for _ in range(n)]
-    return parents, [one_group_neighbours(cfg, w, rng, neighbours, granularity, space=space) for w in parents]
+    parents = [random_widths(setup, rng, granularity, space=space) for _ in range(n)]
+    return parents, [one_group_neighbours(setup, w, rng, neighbours, granularity, space=space) for w in parents]
 
 
-def predict_shapes(cfg: Any, table: LatencyTable, widths: list[tuple[int, ...]],
+def predict_shapes(setup: ModelSetup, table: LatencyTable, widths: list[tuple[int, ...]],
                    space: ShapeSpace | None = None) -> dict[str, list[float]]:
     """Each predictor's latency (ms) for each shape: the calibrated table, the naive sum, the conv-only sum."""
-    template = model_template(cfg, space)
+    template = model_template(setup, space)
     sigs = [template.signatures_for(w) for w in widths]
     return {"lut": [table.predict(s) for s in sigs],
             "naive_sum": [table.predict(s, calibrated=False) for s in sigs],
             "conv_only": [table.raw_sum(s, kinds=("conv", "dwconv")) for s in sigs]}
 
 
-def prediction_parts(cfg: Any, table: LatencyTable, widths: list[tuple[int, ...]],
+def prediction_parts(setup: ModelSetup, table: LatencyTable, widths: list[tuple[int, ...]],
                      space: ShapeSpace | None = None) -> dict[str, list[float]]:
     """Each shape's calibrated prediction split by part (ms): conv, dwconv, memory, reorder, intercept."""
-    template = model_template(cfg, space)
+    template = model_template(setup, space)
     parts = [table.parts(template.signatures_for(w)) for w in widths]
     return {k: [p[k] for p in parts] for k in (parts[0] if parts else {})}
 
 
-def rescore(result: FidelityResult, cfg: Any, table: LatencyTable, space: ShapeSpace | None = None
+def rescore(result: FidelityResult, setup: ModelSetup, table: LatencyTable, space: ShapeSpace | None = None
             ) -> FidelityResult:
     """The same measurements predicted by another table (compare tables without measuring again)."""
-    return dataclasses.replace(result, predicted=predict_shapes(cfg, table, result.widths, space),
-                               neighbour_predicted=predict_shapes(cfg, table, result.neighbour_widths, space),
-                               parts=prediction_parts(cfg, table, result.widths, space))
+    return dataclasses.replace(result, predicted=predict_shapes(setup, table, result.widths, space),
+                               neighbour_predicted=predict_shapes(setup, table, result.neighbour_widths, space),
+                               parts=prediction_parts(setup, table, result.widths, space))
 
 
 def result_from_json(raw: dict) -> FidelityResult:
@@ -208,13 +209,13 @@ def result_from_json(raw: dict) -> FidelityResult:
     return FidelityResult(**values)
 
 
-def validate_table(cfg: Any, table: LatencyTable, n: int, opts: BuildOptions, neighbours: int = 2,
+def validate_table(setup: ModelSetup, table: LatencyTable, n: int, opts: BuildOptions, neighbours: int = 2,
                    seed: int = VALIDATION_SEED, rounds: int = 6, calls_per_round: int = NETWORK_CALLS_PER_ROUND,
                    reference_copies: int = 6, progress: Callable[[str], None] | None = None,
                    space: ShapeSpace | None = None) -> FidelityResult:
     """Draw n random pruned shapes and their neighbours, measure all round-robin end to end, predict each."""
-    reference = reference_widths(cfg, space)
-    parents, kids = validation_shapes(cfg, n, opts.granularity, neighbours, seed, space)
+    reference = reference_widths(setup, space)
+    parents, kids = validation_shapes(setup, n, opts.granularity, neighbours, seed, space)
     # Order: each parent directly followed by its neighbours; reference copies spread evenly through the set.
     shapes: list[tuple[int, ...]] = []
     roles: list[tuple[str, int]] = []
@@ -231,7 +232,7 @@ def validate_table(cfg: Any, table: LatencyTable, n: int, opts: BuildOptions, ne
             roles.append(("kid", i))
     if progress is not None:
         progress(f"validation: {len(shapes)} networks round-robin, {rounds} rounds x {calls_per_round} calls")
-    samples = network_samples(cfg, shapes, opts, rounds, calls_per_round, space=space)
+    samples = network_samples(setup, shapes, opts, rounds, calls_per_round, space=space)
     medians = [float(np.median([v for block in s for v in block])) for s in samples]
     parent_at = {i: j for j, (r, i) in enumerate(roles) if r == "parent"}
     refs = [j for j, (r, _) in enumerate(roles) if r == "ref"]
@@ -245,9 +246,9 @@ def validate_table(cfg: Any, table: LatencyTable, n: int, opts: BuildOptions, ne
     ref_median = float(np.median([medians[j] for j in refs])) if refs else float("nan")
     null = [paired_reduction(samples[a], samples[a + 1]) / ref_median for a in refs[::2]]
     kid_widths = [w for ks in kids for w in ks]
-    return FidelityResult(parents, measured, predict_shapes(cfg, table, parents, space), kid_parent, kid_measured,
-                          predict_shapes(cfg, table, kid_widths, space), [medians[j] for j in refs], kid_reduction,
-                          null, kid_widths, prediction_parts(cfg, table, parents, space))
+    return FidelityResult(parents, measured, predict_shapes(setup, table, parents, space), kid_parent, kid_measured,
+                          predict_shapes(setup, table, kid_widths, space), [medians[j] for j in refs], kid_reduction,
+                          null, kid_widths, prediction_parts(setup, table, parents, space))
 
 
 def format_fidelity(result: FidelityResult) -> str:

@@ -24,6 +24,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from netadapt.latency.settings import DEFAULT_MEASUREMENT
 from netadapt.plugins.runtimes import get_runtime
 
 __all__ = ["DeviceFingerprint", "CpuInfo", "device_fingerprint", "cpu_info", "KERNEL_FEATURES", "channel_block",
@@ -267,7 +268,8 @@ def _gpu(device: str) -> str:
 
 
 @functools.lru_cache(maxsize=32)
-def device_fingerprint(backend: str = "onnxruntime", device: str = "cpu", threads: int = 2) -> DeviceFingerprint:
+def device_fingerprint(backend: str = DEFAULT_MEASUREMENT.backend, device: str = DEFAULT_MEASUREMENT.device,
+                       threads: int = DEFAULT_MEASUREMENT.threads) -> DeviceFingerprint:
     """The fingerprint of this machine under `backend` on `device` with `threads` intra-op threads."""
     cpu = cpu_info()
     version = get_runtime(backend).version()

@@ -21,8 +21,10 @@ import numpy as np
 
 from netadapt.errors import ConfigError
 from netadapt.latency.onnx_graph import trace_signatures
+from netadapt.latency.settings import TableSetup
 from netadapt.latency.signatures import LayerSignature
 from netadapt.latency.table import Calibration, LatencyTable, TableEntry, TableMeta
+from netadapt.plugins.models import get_model_spec
 
 __all__ = ["DeviceModel", "TX2_GPU", "TX2_CPU", "PAPER_TX2_TVM_MS", "PAPER_PRUNED_WIDTHS", "calibrate",
            "network_signatures", "tx2_report", "estimated_table"]
@@ -89,18 +91,19 @@ PAPER_TX2_TVM_MS = {
 }
 CALIBRATION_ROWS = ("standard_decoder", "depthwise_decoder")
 PAPER_PRUNED_WIDTHS = (16, 56, 88, 120, 144, 256, 408, 376, 272, 288, 296, 328, 480, 512, 200, 256, 120, 56, 16)
+# The paper's rows as `fastdepth` model options (MobileNet encoder, NNConv5 decoder).
+PAPER_VARIANTS = {"standard_decoder": {"depthwise": False, "skip": "none"},
+                  "depthwise_decoder": {"depthwise": True, "skip": "none"},
+                  "depthwise_skip_add": {"depthwise": True, "skip": "add"},
+                  "pruned": {"depthwise": True, "skip": "add"}}
 
 
 def network_signatures(row: str, input_size: tuple[int, int] = (224, 224)) -> list[LayerSignature]:
-    """Signatures of the paper's MobileNet-NNConv5 variants."""
-    from netadapt.models.fastdepth import FastDepth, FastDepthOptions
-
-    options = {"standard_decoder": FastDepthOptions(depthwise=False, skip="none"),
-               "depthwise_decoder": FastDepthOptions(depthwise=True, skip="none"),
-               "depthwise_skip_add": FastDepthOptions(depthwise=True, skip="add"),
-               "pruned": FastDepthOptions(depthwise=True, skip="add")}[row]
+    """Signatures of the paper's MobileNet-NNConv5 variants, built by the registered `fastdepth` model."""
+    spec = get_model_spec("fastdepth")
+    options = spec.options(**PAPER_VARIANTS[row])
     widths = PAPER_PRUNED_WIDTHS if row == "pruned" else None
-    return trace_signatures(FastDepth(options, widths), input_size)
+    return trace_signatures(spec.build(options, widths, input_size), input_size)
 
 
 def calibrate(device: DeviceModel, rows: dict[str, float]) -> DeviceModel:
@@ -132,12 +135,12 @@ def tx2_report() -> dict[str, Any]:
     return out
 
 
-def estimated_table(cfg: Any, device: DeviceModel, unit: str) -> LatencyTable:
-    """A table over the signatures build-lut would measure for `cfg`, each estimated by the device model."""
+def estimated_table(setup: TableSetup, device: DeviceModel, unit: str) -> LatencyTable:
+    """A table over the signatures build-lut would measure for `setup`, each estimated by the device model."""
     from netadapt.latency.build_lut import BuildOptions, enumerate_signatures, model_template, reference_widths
 
-    opts = dataclasses.replace(BuildOptions.from_config(cfg), align=16)  # the GPU's blocks, as the table was built
-    sigs = enumerate_signatures(model_template(cfg), reference_widths(cfg), opts.granularity, opts.grid_points,
+    opts = dataclasses.replace(BuildOptions.from_config(setup), align=16)  # the GPU's blocks, as the table was built
+    sigs = enumerate_signatures(model_template(setup), reference_widths(setup), opts.granularity, opts.grid_points,
                                 opts.align)
     entries = [TableEntry(s, m, m, m, 0) for s in sigs for m in [device.layer_ms(s)]]
     how = (f"ESTIMATE, not a measurement: roofline per kernel, t = {device.overhead_us} us + flops / "
@@ -146,8 +149,9 @@ def estimated_table(cfg: Any, device: DeviceModel, unit: str) -> LatencyTable:
            f"{device.depthwise_efficiency:.3f}, solved from the FastDepth paper's TX2 TVM rows "
            f"{list(CALIBRATION_ROWS)} ({device.source})")
     meta = TableMeta(name="", backend="tvm (estimated)", backend_version="n/a", device=device.name,
-                     threads=6 if unit == "cpu" else 0, input_size=tuple(cfg.input_size), granularity=opts.granularity,
-                     align=opts.align, method="estimated", how=how, machine="NVIDIA Jetson TX2 (modelled)",
-                     model=f"fastdepth depthwise skip-add, {list(reference_widths(cfg))}",
+                     threads=6 if unit == "cpu" else 0, input_size=tuple(setup.input_size),
+                     granularity=opts.granularity, align=opts.align, method="estimated", how=how,
+                     machine="NVIDIA Jetson TX2 (modelled)",
+                     model=f"fastdepth depthwise skip-add, {list(reference_widths(setup))}",
                      measurement={"device_model": dataclasses.asdict(device)}, calibration=Calibration())
     return LatencyTable(meta, entries)

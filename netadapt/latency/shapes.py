@@ -19,6 +19,7 @@ from torch import nn
 
 from netadapt.errors import ConfigError
 from netadapt.latency.onnx_graph import trace_signatures
+from netadapt.latency.settings import ModelSetup
 from netadapt.latency.signatures import LayerSignature
 from netadapt.plugins.models import build_model, get_model_spec
 
@@ -45,25 +46,48 @@ def _model_widths(model: nn.Module) -> tuple[int, ...]:
     return tuple(model.widths)
 
 
-def config_space(cfg: Any) -> ShapeSpace | None:
+@dataclass(frozen=True)
+class _WidthsModel:
+    """A registered model at some widths: the `model:` keys the registry's `build_model` reads."""
+
+    name: str
+    options: Any
+    widths: tuple[int, ...] | None
+    factory: None = None
+
+
+@dataclass(frozen=True)
+class _BuildAt:
+    """What `build_model` reads of a run config: the model, the input size and the seed of its fresh weights."""
+
+    model: _WidthsModel
+    input_size: tuple[int, int]
+    seed: int
+
+
+def config_space(setup: ModelSetup) -> ShapeSpace | None:
     """The space of a model whose builder takes `model.widths`, or None (a factory, or widths it cannot take)."""
-    if cfg.model.factory is not None:
+    if setup.model.factory is not None:
         return None
-    base = dataclasses.replace(cfg.model, checkpoint=None)
-    reference = build_model(dataclasses.replace(cfg, model=base))
+    section = setup.model
+
+    def at(w: tuple[int, ...] | None) -> _BuildAt:
+        return _BuildAt(_WidthsModel(section.name, section.options, w), tuple(setup.input_size), setup.seed)
+
+    reference = build_model(at(section.widths))
     widths = getattr(reference, "widths", None)
     if widths is None:
         return None
 
     def build(w: tuple[int, ...]) -> nn.Module:
-        return build_model(dataclasses.replace(cfg, model=dataclasses.replace(base, widths=tuple(w))))
+        return build_model(at(tuple(w)))
 
     try:
         build(tuple(widths))
     except ConfigError:  # e.g. FastDepth with a ResNet encoder: its widths are not a config key
         return None
-    spec = get_model_spec(cfg.model.name)
-    couple = spec.couple(cfg.model.options) if spec.couple is not None else _same
+    spec = get_model_spec(section.name)
+    couple = spec.couple(section.options) if spec.couple is not None else _same
     return ShapeSpace(tuple(widths), build, _model_widths, couple, "model.widths",
                       f"widths={list(widths)}")
 

@@ -17,11 +17,12 @@ import os
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Callable
+from typing import Callable
 
 from netadapt.errors import ConfigError
 from netadapt.latency.build_lut import BuildOptions, build_table, model_summary
 from netadapt.latency.fingerprint import device_fingerprint, fingerprint_from_json
+from netadapt.latency.settings import ModelSetup, TableSetup
 from netadapt.latency.table import LatencyTable, table_paths
 
 __all__ = ["AUTO", "MachineTable", "cache_root", "machine_table_path", "table_for_this_machine",
@@ -56,19 +57,19 @@ def cache_root() -> Path:
     return Path.home() / ".cache" / "netadapt"
 
 
-def _model_key(cfg: Any) -> str:
-    return hashlib.sha256(f"{model_summary(cfg)} g{cfg.netadapt.granularity}".encode()).hexdigest()[:10]
+def _model_key(setup: TableSetup) -> str:
+    return hashlib.sha256(f"{model_summary(setup)} g{setup.netadapt.granularity}".encode()).hexdigest()[:10]
 
 
-def machine_table_path(cfg: Any, opts: BuildOptions) -> Path:
+def machine_table_path(setup: TableSetup, opts: BuildOptions) -> Path:
     """The cache path of this machine's table for the configured model, input size, runtime and threads."""
     key = device_fingerprint(opts.backend, opts.device, opts.threads).key
-    h, w = cfg.input_size
-    name = f"{cfg.model.name}-{_model_key(cfg)}-{h}x{w}-{opts.backend}-{opts.device}-{opts.threads}t.csv"
+    h, w = setup.input_size
+    name = f"{setup.model.name}-{_model_key(setup)}-{h}x{w}-{opts.backend}-{opts.device}-{opts.threads}t.csv"
     return cache_root() / "tables" / key / name
 
 
-def _cached(path: Path, opts: BuildOptions, cfg: Any) -> LatencyTable | None:
+def _cached(path: Path, opts: BuildOptions, setup: ModelSetup) -> LatencyTable | None:
     """The table at `path` if it is one of this device for this model; None where it must be built."""
     csv_path, json_path = table_paths(path)
     if not (csv_path.is_file() and json_path.is_file()):
@@ -79,18 +80,18 @@ def _cached(path: Path, opts: BuildOptions, cfg: Any) -> LatencyTable | None:
         return None  # unreadable (a kill during a write cannot leave one; a hand edit can): built again
     here = device_fingerprint(opts.backend, opts.device, opts.threads)
     meta = table.meta
-    if (meta.fingerprint.get("key") != here.key or meta.model != model_summary(cfg)
-            or tuple(meta.input_size) != tuple(cfg.input_size) or meta.granularity != opts.granularity):
+    if (meta.fingerprint.get("key") != here.key or meta.model != model_summary(setup)
+            or tuple(meta.input_size) != tuple(setup.input_size) or meta.granularity != opts.granularity):
         return None
     return table
 
 
-def table_for_this_machine(cfg: Any, progress: Callable[[str], None] | None = None,
+def table_for_this_machine(setup: TableSetup, progress: Callable[[str], None] | None = None,
                            opts: BuildOptions | None = None) -> MachineTable:
-    """This machine's table for `cfg`: from the cache, or built now (printed through `progress`) and cached."""
-    opts = (opts or BuildOptions.from_config(cfg)).resolved()
-    path = machine_table_path(cfg, opts)
-    table = _cached(path, opts, cfg)
+    """This machine's table for `setup`: from the cache, or built now (printed through `progress`) and cached."""
+    opts = (opts or BuildOptions.from_config(setup)).resolved()
+    path = machine_table_path(setup, opts)
+    table = _cached(path, opts, setup)
     if table is not None:
         return MachineTable(table, table_paths(path)[0], "cached", float(table.meta.build_seconds or 0.0))
     if progress is not None:
@@ -98,7 +99,7 @@ def table_for_this_machine(cfg: Any, progress: Callable[[str], None] | None = No
                  f"({device_fingerprint(opts.backend, opts.device, opts.threads).describe()})")
     path.parent.mkdir(parents=True, exist_ok=True)
     started = time.perf_counter()
-    table, _ = build_table(cfg, opts, path, progress=progress)
+    table, _ = build_table(setup, opts, path, progress=progress)
     return MachineTable(table, table_paths(path)[0], "built", time.perf_counter() - started)
 
 

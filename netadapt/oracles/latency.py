@@ -9,10 +9,11 @@ model disagree, which is what decides whether a 2.5% NetAdapt step is resolvable
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any, Callable
+from typing import TYPE_CHECKING, Callable, Protocol
 
 from torch import nn
 
+from netadapt.latency.settings import DEFAULT_MEASUREMENT, MeasurementSettings, TimingSection
 from netadapt.plugins.oracles import register_oracle
 from netadapt.plugins.runtimes import get_runtime
 
@@ -33,11 +34,11 @@ class LatencyOracle:
     """Whole-model latency in ms, measured."""
 
     input_size: tuple[int, int]
-    backend: str = "onnxruntime"
-    device: str = "cpu"
-    threads: int = 2
-    warmup: int = 10
-    repeats: int = 60
+    backend: str = DEFAULT_MEASUREMENT.backend
+    device: str = DEFAULT_MEASUREMENT.device
+    threads: int = DEFAULT_MEASUREMENT.threads
+    warmup: int = DEFAULT_MEASUREMENT.warmup
+    repeats: int = DEFAULT_MEASUREMENT.repeats
     rounds: int = 3
     name: str = "latency"
     unit: str = "ms"
@@ -69,9 +70,19 @@ class LatencyOracle:
         return None
 
 
+class TimedSetup(Protocol):
+    """What the measured oracle reads of a run config: the input size and the `resource:` timing keys."""
+
+    @property
+    def input_size(self) -> tuple[int, int]: ...
+
+    @property
+    def resource(self) -> TimingSection: ...
+
+
 @register_oracle("latency")
-def _latency(cfg: Any) -> LatencyOracle:
-    res = cfg.resource
-    extra = {k: getattr(res, k) for k in ("warmup", "repeats") if hasattr(res, k)}
-    get_runtime(res.backend)  # refuse a runtime that cannot run here before anything is timed
-    return LatencyOracle(tuple(cfg.input_size), res.backend, res.device, res.threads, **extra)
+def _latency(setup: TimedSetup) -> LatencyOracle:
+    timing = MeasurementSettings.of(setup.resource)
+    get_runtime(timing.backend)  # refuse a runtime that cannot run here before anything is timed
+    return LatencyOracle(tuple(setup.input_size), timing.backend, timing.device, timing.threads, timing.warmup,
+                         timing.repeats)

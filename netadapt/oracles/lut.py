@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import sys
 from dataclasses import dataclass, field
-from typing import Any, Callable, Iterable
+from typing import Any, Callable, Iterable, Protocol
 
 from torch import nn
 
@@ -12,6 +12,7 @@ from netadapt.errors import ConfigError
 from netadapt.latency.build_lut import model_template
 from netadapt.latency.fingerprint import device_fingerprint
 from netadapt.latency.onnx_graph import trace_signatures
+from netadapt.latency.settings import TableSetup, TimingSection
 from netadapt.latency.shapes import ShapeSpace, WidthsTemplate, space_template
 from netadapt.latency.signatures import LayerSignature
 from netadapt.latency.table import LatencyTable
@@ -101,18 +102,32 @@ class LutOracle:
         return self.table.predict(self.template.signatures_for(widths))
 
 
-def load_table_for(cfg: Any) -> LatencyTable:
+class LutResource(TimingSection, Protocol):
+    """The `resource:` keys the lut oracle reads: the table, and the timing keys of this machine's own timing."""
+
+    @property
+    def table(self) -> str | None: ...
+
+
+class LutSetup(TableSetup, Protocol):
+    """What the lut oracle reads of a run config: the model and input size, the grid and `resource:`."""
+
+    @property
+    def resource(self) -> LutResource: ...
+
+
+def load_table_for(setup: LutSetup) -> LatencyTable:
     """The table `resource.table` names, checked against the config's input size.
 
     The table's own metadata names the target it prices; `resource.backend/device/threads` configure timing on
     this machine and are not compared with it (a TX2 table is used from a workstation).
     """
-    if not cfg.resource.table:
+    if not setup.resource.table:
         raise ConfigError("resource.table: required with resource.oracle=lut (a latency_tables/NAME.csv, or auto "
                           "for a table of this machine, built on first use); build one with netadapt build-lut "
                           "CONFIG")
-    table = LatencyTable.read(cfg.resource.table)
-    table.check_for_run(tuple(cfg.input_size))
+    table = LatencyTable.read(setup.resource.table)
+    table.check_for_run(tuple(setup.input_size))
     return table
 
 
@@ -121,18 +136,18 @@ def _stderr(message: str) -> None:
 
 
 @register_oracle("lut")
-def _lut(cfg) -> LutOracle:
+def _lut(setup: LutSetup) -> LutOracle:
     origin = ""
-    if cfg.resource.table == AUTO:
-        found = table_for_this_machine(cfg, progress=_stderr)
+    if setup.resource.table == AUTO:
+        found = table_for_this_machine(setup, progress=_stderr)
         table, origin = found.table, found.describe()
         _stderr(origin)
-        table.check_for_run(tuple(cfg.input_size))
+        table.check_for_run(tuple(setup.input_size))
     else:
-        table = load_table_for(cfg)
-    res = cfg.resource
+        table = load_table_for(setup)
+    res = setup.resource
     note = foreign_table_note(table, res.backend, res.device, res.threads)
     same = same_device(table, res.backend, res.device, res.threads)
     here = device_fingerprint(res.backend, res.device, res.threads).describe()
-    return LutOracle(table, tuple(cfg.input_size), make_template=lambda: model_template(cfg), device_note=note,
+    return LutOracle(table, tuple(setup.input_size), make_template=lambda: model_template(setup), device_note=note,
                      origin=origin, same_device=same, this_machine=here)

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import ClassVar
+from typing import ClassVar, Protocol
 
 from torch import nn
 
@@ -46,11 +46,18 @@ class ParamsOracle(CountingOracle):
     unit: ClassVar[str] = "weights"
 
 
+class SizedSetup(Protocol):
+    """What the counting oracles read of a run config: the input size."""
+
+    @property
+    def input_size(self) -> tuple[int, ...]: ...
+
+
 @register_oracle("macs")
-def _macs(cfg) -> MacsOracle:
-    return MacsOracle(tuple(cfg.input_size))
+def _macs(setup: SizedSetup) -> MacsOracle:
+    return MacsOracle(tuple(setup.input_size))
 
 
 @register_oracle("params")
-def _params(cfg) -> ParamsOracle:
-    return ParamsOracle(tuple(cfg.input_size))
+def _params(setup: SizedSetup) -> ParamsOracle:
+    return ParamsOracle(tuple(setup.input_size))

@@ -15,6 +15,7 @@ from typing import Any, Literal
 import yaml
 
 from netadapt.errors import ConfigError
+from netadapt.latency.settings import DEFAULT_MEASUREMENT
 from netadapt.schema import from_dict, to_dict
 
 __all__ = [
@@ -109,12 +110,13 @@ class ResourceConfig:
 
     oracle: str = "macs"
     table: str | None = None
-    backend: str = "onnxruntime"  # a registered runtime (netadapt.plugins.runtimes)
-    device: Literal["cpu", "cuda"] = "cpu"
-    threads: int = field(default=2, metadata={"min": 1})
+    # The timing keys default to netadapt.latency.settings.DEFAULT_MEASUREMENT, their one definition.
+    backend: str = DEFAULT_MEASUREMENT.backend  # a registered runtime (netadapt.plugins.runtimes)
+    device: Literal["cpu", "cuda"] = DEFAULT_MEASUREMENT.device
+    threads: int = field(default=DEFAULT_MEASUREMENT.threads, metadata={"min": 1})
     budget: float | str = 0.5
-    warmup: int = field(default=10, metadata={"min": 0})
-    repeats: int = field(default=60, metadata={"min": 1})
+    warmup: int = field(default=DEFAULT_MEASUREMENT.warmup, metadata={"min": 0})
+    repeats: int = field(default=DEFAULT_MEASUREMENT.repeats, metadata={"min": 1})
     confidence: float = 0.9
     min_rounds: int = field(default=5, metadata={"min": 2})
     max_rounds: int = field(default=12, metadata={"min": 2})
