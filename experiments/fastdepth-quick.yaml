@@ -54,4 +54,5 @@ netadapt:
     schedule: cosine
     warmup_steps: 20
     distill: 1.0
-  uniform_baseline: [0.9, 0.8, 0.7]
+  uniform_baseline: [0.9, 0.8, 0.7, 0.65, 0.6]  # the trajectory's uniform curve, down past the budget
+  compare_uniform: true  # also fine-tune uniform scaling at the final's latency and say which to ship
