@@ -160,7 +160,7 @@ def _ship(ship: dict | None) -> str:
     """netadapt.compare_uniform: which network to ship, NetAdapt's or uniform scaling's at its latency."""
     if ship is None:
         return ""
-    kind = "ok" if ship["better"] == "netadapt" else "warn"
+    kind = "ok" if ship["better"] == "netadapt" and ship.get("equal_latency", True) else "warn"
     sentence = ship["sentence"][0].upper() + ship["sentence"][1:]
     return f'<div class="banner {kind}" data-key="ship.better">{html.escape(sentence)}.</div>'
 

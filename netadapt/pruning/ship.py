@@ -1,9 +1,12 @@
 """Which network to ship: NetAdapt's final network against uniform width scaling at its latency, at equal training.
 
 With `netadapt.compare_uniform: true` a run also cuts the reference uniformly (every group by one factor, the largest
-whose resource fits the final network's), gives it the final network's long-term fine-tune (same recipe, steps, seed
-and teacher), scores both on the test split and times both end to end beside the reference in one interleaved
-sitting. `ship_verdict` says which is better on the task's metric and by how much; `final.pt` stays NetAdapt's.
+whose resource fits the final network's), then, where this machine times the networks, moves the factor until the
+uniform network's measured latency matches the final's (`measured_match`: a table can price two shapes alike that
+run at different speeds). It gives the uniform network the final network's long-term fine-tune (same recipe, steps,
+seed and teacher), scores both on the test split and times both end to end beside the reference in one interleaved
+sitting. `ship_verdict` says which is better on the task's metric, by how much, and whether the two were at equal
+measured latency; `final.pt` stays NetAdapt's.
 """
 
 from __future__ import annotations
@@ -17,7 +20,11 @@ from torch import nn
 from netadapt.pruning.baselines import largest_fitting
 from netadapt.pruning.uniform import uniformly_pruned
 
-__all__ = ["UniformCounterpart", "uniform_counterpart", "ship_verdict"]
+__all__ = ["UniformCounterpart", "uniform_counterpart", "measured_match", "ship_verdict", "EQUAL_LATENCY"]
+
+# Two networks whose measured latencies differ by at most this share are at equal latency for the verdict: about
+# the spread of one interleaved comparison on a shared 2-core machine.
+EQUAL_LATENCY = 0.03
 
 
 @dataclass(frozen=True)
@@ -39,18 +46,47 @@ def uniform_counterpart(reference: nn.Module, example: torch.Tensor, price: Call
     return UniformCounterpart(round(scale, 4), float(price(model)), model)
 
 
+def measured_match(build: Callable[[float], nn.Module], ratio: Callable[[nn.Module], float],
+                   start: UniformCounterpart, tolerance: float = EQUAL_LATENCY, probes: int = 6) -> UniformCounterpart:
+    """The uniform factor whose network's measured latency is nearest the final network's, from `start` (the
+    table's or the count's match): `ratio(model)` times a network beside the final one and gives their latency
+    ratio. Latency grows about as the square of the factor, so each probe moves the factor by the square root
+    of the ratio it measured (inside the bracket the probes found); it stops within `tolerance`, after `probes`
+    measurements at most. The result's `resource` is the measured ratio to the final network."""
+    scale, model = start.scale, start.model
+    lo, hi = 0.05, 1.0
+    best = None
+    for _ in range(probes):
+        r = ratio(model)
+        if best is None or abs(r - 1) < abs(best.resource - 1):
+            best = UniformCounterpart(round(scale, 4), r, model)
+        if abs(r - 1) <= tolerance:
+            break
+        lo, hi = (scale, hi) if r < 1 else (lo, scale)
+        margin = (hi - lo) * 0.1  # never probe a bracket's end again
+        scale = min(max(scale / r ** 0.5, lo + margin), hi - margin)
+        model = build(scale)
+    return best
+
+
 def ship_verdict(metric: str, higher_is_better: bool, netadapt: dict, uniform: dict) -> dict:
-    """{netadapt, uniform, better, by, sentence}: `netadapt` and `uniform` each hold `test` (the metric) and
-    `latency_ms` (measured in the same sitting); `by` is the metric's difference in the better one's favour."""
+    """{netadapt, uniform, better, by, equal_latency, sentence}: `netadapt` and `uniform` each hold `test` (the
+    metric) and `latency_ms` (measured in the same sitting); `by` is the metric's difference in the better one's
+    favour; `equal_latency` whether their latencies are within EQUAL_LATENCY of each other."""
     gain = netadapt["test"] - uniform["test"]
     if not higher_is_better:
         gain = -gain
     better = "netadapt" if gain >= 0 else "uniform"
-    speed = uniform["latency_ms"] / netadapt["latency_ms"]
-    sentence = (f"ship {'NetAdapt' if better == 'netadapt' else 'uniform x' + format(uniform['scale'], 'g')}'s "
-                f"network: test {metric} {netadapt['test']:.4f} (NetAdapt, {netadapt['latency_ms']:.2f} ms) against "
-                f"{uniform['test']:.4f} (uniform x{uniform['scale']:g}, {uniform['latency_ms']:.2f} ms), "
-                f"{abs(gain):.4f} in {'its' if better == 'netadapt' else 'uniform'}'s favour; NetAdapt's measured "
-                f"{speed:.2f}x the uniform network's speed, after the same long-term fine-tune")
+    slower = netadapt["latency_ms"] / uniform["latency_ms"] - 1  # NetAdapt's latency over uniform's, minus 1
+    equal = abs(slower) <= EQUAL_LATENCY
+    name = "NetAdapt" if better == "netadapt" else f"uniform x{uniform['scale']:g}"
+    if equal:
+        speed = f"at equal measured latency (within {EQUAL_LATENCY:.0%})"
+    else:
+        speed = (f"but NetAdapt's network measured {abs(slower):.0%} {'slower' if slower > 0 else 'faster'}, so "
+                 f"this is not an equal-latency comparison")
+    sentence = (f"ship {name}'s network: test {metric} {netadapt['test']:.4f} (NetAdapt, {netadapt['latency_ms']:.2f}"
+                f" ms) against {uniform['test']:.4f} (uniform x{uniform['scale']:g}, {uniform['latency_ms']:.2f} ms)"
+                f" after the same long-term fine-tune, {abs(gain):.4f} in {name}'s favour {speed}")
     return {"metric": metric, "netadapt": netadapt, "uniform": uniform, "better": better, "by": abs(gain),
-            "sentence": sentence}
+            "equal_latency": equal, "sentence": sentence}
