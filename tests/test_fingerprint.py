@@ -206,3 +206,31 @@ def test_the_cache_root_follows_the_environment(tmp_path, monkeypatch, where):
     monkeypatch.setenv(where, str(tmp_path))
     expected = tmp_path / "netadapt" if where == "XDG_CACHE_HOME" else tmp_path
     assert table_cache.cache_root() == expected
+
+
+def test_a_run_on_a_table_of_another_device_names_it_once_in_the_terminal_summary_and_report(tmp_path, capsys):
+    import torch
+    from test_engine import EXAMPLE, toy_config
+    from toys import TinyEncoderDecoder, ToyTask
+
+    from netadapt.app.report import write_report
+    from netadapt.oracles.macs import MacsOracle
+    from netadapt.pruning.engine import NetAdapt
+
+    here = device_fingerprint("onnxruntime", "cpu", 2)
+    table = LatencyTable(meta(fingerprint=_other(here).to_json()), [entry(pw(16, 16), 1.0)], source="t.csv")
+    note = foreign_table_note(table, "onnxruntime", "cpu", 2)
+    foreign = LutOracle(table, (16, 16), device_note=note, same_device=False, this_machine=here.describe())
+
+    class PricedByCount(MacsOracle):  # the toy's resource, reported as a table of another device
+        device_report = foreign.device_report
+
+    torch.manual_seed(0)
+    NetAdapt(TinyEncoderDecoder(), ToyTask(), PricedByCount((16, 16)), toy_config(max_iterations=1), progress=True,
+             example_inputs=EXAMPLE).run(tmp_path / "run")
+    printed = capsys.readouterr()
+    assert (printed.out + printed.err).count(note) == 1
+    summary = json.loads((tmp_path / "run" / "summary.json").read_text())
+    assert summary["table_device"]["note"] == note and summary["table_device"]["same_device"] is False
+    page = write_report(tmp_path / "run").read_text()
+    assert note.replace("'", "&#x27;") in page or note in page
