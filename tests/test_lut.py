@@ -399,6 +399,13 @@ def test_fidelity_json_round_trip_and_rescore_with_another_table():
                             neighbour_widths=shapes[:1])
     back = result_from_json(json.loads(json.dumps(result_to_json(result))))
     assert back == result
+    from netadapt.latency.fidelity import format_fidelity
+    from netadapt.latency.fingerprint import device_fingerprint
+
+    here = device_fingerprint("onnxruntime", "cpu", 2)
+    timed = dataclasses.replace(result, device=here.to_json())
+    assert result_from_json(json.loads(json.dumps(result_to_json(timed)))).device["key"] == here.key
+    assert format_fidelity(timed).splitlines()[0] == f"timed on {here.describe()}"
     scored = rescore(back, cfg, table)
     assert scored.measured == result.measured
     assert scored.predicted["naive_sum"] == [float(len(template.signatures_for(shapes[0])))] * 2

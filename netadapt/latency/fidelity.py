@@ -32,6 +32,7 @@ from netadapt.latency.build_lut import (
     random_widths,
     reference_widths,
 )
+from netadapt.latency.fingerprint import device_fingerprint
 from netadapt.latency.settings import ModelSetup
 from netadapt.latency.shapes import ShapeSpace
 from netadapt.latency.table import LatencyTable
@@ -63,6 +64,8 @@ class FidelityResult:
     neighbour_widths: list[tuple[int, ...]] = field(default_factory=list)
     # The calibrated table's prediction of each network split by part (LatencyTable.parts), for the residual plot.
     parts: dict[str, list[float]] = field(default_factory=dict)
+    # The fingerprint of the machine the networks were timed on (netadapt.latency.fingerprint).
+    device: dict[str, Any] = field(default_factory=dict)
 
     def metrics(self, predictor: str = "lut") -> dict[str, float]:
         return fidelity_metrics(self, predictor)
@@ -248,7 +251,8 @@ def validate_table(setup: ModelSetup, table: LatencyTable, n: int, opts: BuildOp
     kid_widths = [w for ks in kids for w in ks]
     return FidelityResult(parents, measured, predict_shapes(setup, table, parents, space), kid_parent, kid_measured,
                           predict_shapes(setup, table, kid_widths, space), [medians[j] for j in refs], kid_reduction,
-                          null, kid_widths, prediction_parts(setup, table, parents, space))
+                          null, kid_widths, prediction_parts(setup, table, parents, space),
+                          device_fingerprint(opts.backend, opts.device, opts.threads).to_json())
 
 
 def format_fidelity(result: FidelityResult) -> str:
@@ -260,6 +264,8 @@ def format_fidelity(result: FidelityResult) -> str:
                      f"{m['spearman']:.3f}", f"{m['reduction_mape']:.1%}"))
     widths = [max(len(r[i]) for r in rows) for i in range(len(rows[0]))]
     lines = ["  ".join(c.rjust(w) if i else c.ljust(w) for i, (c, w) in enumerate(zip(r, widths))) for r in rows]
+    if result.device:
+        lines.insert(0, f"timed on {result.device.get('description', 'an unrecorded device')}")
     rep = repeatability(result.reference_repeats)
     m = result.metrics("lut")
     lines.append(f"n={m['n']} networks, {len(result.neighbour_measured)} one-group neighbours "
