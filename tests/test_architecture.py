@@ -22,7 +22,7 @@ def lint_imports(root: Path) -> subprocess.CompletedProcess:
 def test_every_import_contract_is_kept():
     proc = lint_imports(REPO)
     assert proc.returncode == 0, proc.stdout + proc.stderr
-    assert "Contracts: 7 kept, 0 broken." in proc.stdout
+    assert "Contracts: 8 kept, 0 broken." in proc.stdout
 
 
 def test_an_import_of_a_model_family_into_the_engine_breaks_a_contract_naming_it(tmp_path):
@@ -37,6 +37,23 @@ def test_an_import_of_a_model_family_into_the_engine_breaks_a_contract_naming_it
     assert proc.returncode == 1
     assert "netadapt.pruning is not allowed to import netadapt.models:" in proc.stdout
     assert f"netadapt.pruning.engine -> netadapt.models.fastdepth (l.{line})" in proc.stdout
+
+
+def test_an_import_of_a_concrete_oracle_into_the_engine_breaks_a_contract_naming_it(tmp_path):
+    shutil.copytree(REPO / "netadapt", tmp_path / "netadapt", ignore=shutil.ignore_patterns("__pycache__"))
+    shutil.copy(REPO / "pyproject.toml", tmp_path / "pyproject.toml")
+    engine = tmp_path / "netadapt" / "pruning" / "engine.py"
+    text = engine.read_text()
+    anchor = "from netadapt.pruning.groups import"
+    engine.write_text(text.replace(anchor, "from netadapt.oracles.latency import LatencyOracle  # noqa\n" + anchor, 1))
+    line = engine.read_text().splitlines().index("from netadapt.oracles.latency import LatencyOracle  # noqa") + 1
+    proc = lint_imports(tmp_path)
+    assert proc.returncode == 1
+    assert "Contracts: 7 kept, 1 broken." in proc.stdout
+    broken = proc.stdout.split("Broken contracts", 1)[1]
+    assert "The pruning core sees oracles only through the oracle protocol and registry" in broken
+    assert "netadapt.pruning is not allowed to import netadapt.oracles:" in proc.stdout
+    assert f"netadapt.pruning.engine -> netadapt.oracles.latency (l.{line})" in proc.stdout
 
 
 def test_an_import_of_a_model_family_into_latency_measurement_breaks_a_contract_naming_it(tmp_path):

@@ -14,7 +14,7 @@ from torch import nn
 
 from netadapt.errors import RunError
 from netadapt.pruning.checkpointed import checkpointed_finetune
-from netadapt.pruning.engine import restore_pruned
+from netadapt.pruning.restore import restore_pruned
 from netadapt.runs.checkpoint import read_checkpoint
 
 __all__ = ["Candidate", "fine_tuned", "iteration_network", "netadapt_network"]

@@ -28,6 +28,7 @@ __all__ = [
     "GroupMember",
     "ChannelGroup",
     "channel_groups",
+    "group_widths",
     "analyse_groups",
     "excluded_by",
     "channel_importance",
@@ -446,6 +447,11 @@ def channel_groups(model: nn.Module, example_inputs: torch.Tensor | Sequence,
         return groups
     excluded_by(groups[0] if groups else ChannelGroup("", 0, ()), exclude, model)  # every pattern names a layer
     return [g for g in groups if excluded_by(g, exclude) is None]
+
+
+def group_widths(model: nn.Module, example_inputs: torch.Tensor | Sequence) -> dict[str, int]:
+    """Each channel group's width, by group name: the shape of a pruned network."""
+    return {g.name: g.width for g in channel_groups(model, example_inputs)}
 
 
 def excluded_by(group: ChannelGroup, exclude: Sequence[str], model: nn.Module | None = None) -> str | None:
