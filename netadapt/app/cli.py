@@ -237,7 +237,19 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--version", action="version", version=f"netadapt {__version__}")
     parser.add_argument("--debug", action="store_true", help="show the full traceback on errors")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
+    _add_run(sub)
+    _add_plot(sub)
+    _add_report(sub)
+    _add_export(sub)
+    _add_profile(sub)
+    _add_groups(sub)
+    _add_build_lut(sub)
+    _add_train(sub)
+    _add_eval(sub)
+    return parser
 
+
+def _add_run(sub: "argparse._SubParsersAction") -> None:
     p = sub.add_parser("run", help="prune the configured network with NetAdapt")
     p.add_argument("config", help="experiment YAML file")
     p.add_argument("--out", default=None, help="run directory (default: runs/NAME)")
@@ -246,23 +258,31 @@ def build_parser() -> argparse.ArgumentParser:
     _add_set(p)
     p.set_defaults(func=_cmd_run)
 
+
+def _add_plot(sub: "argparse._SubParsersAction") -> None:
     p = sub.add_parser("plot", help="draw a run's channel profile and trajectory")
     p.add_argument("run_dir", help="run directory")
     p.add_argument("--what", default="all", choices=["channels", "trajectory", "examples", "all"])
     p.add_argument("--out", default=None, help="output PNG (with --what channels or trajectory)")
     p.set_defaults(func=_cmd_plot)
 
+
+def _add_report(sub: "argparse._SubParsersAction") -> None:
     p = sub.add_parser("report", help="write a run's report.html (one self-contained page), or an index of the "
                                       "runs in a folder")
     p.add_argument("run_dir", help="a run directory, or a folder of them (then RUN_DIR/index.html)")
     p.add_argument("--out", default=None, help="output HTML file (default: RUN_DIR/report.html or index.html)")
     p.set_defaults(func=_cmd_report)
 
+
+def _add_export(sub: "argparse._SubParsersAction") -> None:
     p = sub.add_parser("export", help="write a checkpoint as an ONNX model")
     p.add_argument("checkpoint", help="checkpoint file (final.pt, ...)")
     p.add_argument("--onnx", required=True, help="output .onnx path")
     p.set_defaults(func=_cmd_export)
 
+
+def _add_profile(sub: "argparse._SubParsersAction") -> None:
     p = sub.add_parser("profile", help="per-layer weights and MACs of the configured model, and its resource")
     p.add_argument("config", help="experiment YAML file")
     _add_set(p)
@@ -272,6 +292,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", action="store_true", help="print one JSON object instead of a table")
     p.set_defaults(func=_cmd_profile)
 
+
+def _add_groups(sub: "argparse._SubParsersAction") -> None:
     p = sub.add_parser("groups", help="the channel groups of the configured model: widths, coupled layers, "
                                       "what is excluded or fixed")
     p.add_argument("config", help="experiment YAML file")
@@ -279,6 +301,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", action="store_true", help="print one JSON object instead of a table")
     p.set_defaults(func=_cmd_groups)
 
+
+def _add_build_lut(sub: "argparse._SubParsersAction") -> None:
     p = sub.add_parser("build-lut", help="measure a latency lookup table for the configured model and runtime")
     p.add_argument("config", help="experiment YAML file")
     _add_set(p)
@@ -297,6 +321,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="build the table from the CSV a bundle's measure.py wrote")
     p.set_defaults(func=_cmd_build_lut)
 
+
+def _add_train(sub: "argparse._SubParsersAction") -> None:
     p = sub.add_parser("train", help="train the configured network with the pretrain settings")
     p.add_argument("config", help="experiment YAML file")
     _add_set(p)
@@ -305,6 +331,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="continue the training in --out from its last saved state (needs pretrain.eval_every)")
     p.set_defaults(func=_cmd_train)
 
+
+def _add_eval(sub: "argparse._SubParsersAction") -> None:
     p = sub.add_parser("eval", help="metrics of a checkpoint on the test split")
     p.add_argument("config", help="experiment YAML file (task and data)")
     _add_set(p)
@@ -316,7 +344,6 @@ def build_parser() -> argparse.ArgumentParser:
                         "or onnxruntime); torch: the .pt in PyTorch")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=_cmd_eval)
-    return parser
 
 
 def main(argv: list[str] | None = None) -> int:

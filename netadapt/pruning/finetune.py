@@ -127,10 +127,7 @@ def finetune(model: nn.Module, task: Any, cfg: Any, *, device: torch.device | st
     memory_format = torch.channels_last if cfg.channels_last else torch.contiguous_format
     if cfg.channels_last:
         model.to(memory_format=torch.channels_last)
-    if teacher is not None and getattr(cfg, "distill", 0.0) > 0:
-        teacher = copy.deepcopy(teacher).to(device, memory_format=memory_format).eval()  # the caller's stays as is
-    else:
-        teacher = None
+    teacher = _teacher(teacher, cfg, device, memory_format)
     optimizer = make_optimizer(model, cfg)
     scheduler = torch.optim.lr_scheduler.LambdaLR(optimizer, lambda s: lr_factor(s, cfg))
     if resume is not None:
@@ -148,21 +145,7 @@ def finetune(model: nn.Module, task: Any, cfg: Any, *, device: torch.device | st
             rgb, target = next(batches)
             rgb = rgb.to(device, memory_format=memory_format, non_blocking=True)
             target = target.to(device, non_blocking=True)
-            output = model(rgb)
-            loss = task.loss(output, target)
-            if teacher is not None:
-                with torch.no_grad():
-                    teacher_output = teacher(rgb)
-                loss = loss + cfg.distill * distill_loss(task, output, teacher_output)
-            value = float(loss.detach())
-            if not math.isfinite(value):
-                raise TrainingDiverged(f"{desc}: loss became {value} at step {step}; lower the learning rate")
-            optimizer.zero_grad(set_to_none=True)
-            loss.backward()
-            if cfg.max_grad_norm is not None:
-                nn.utils.clip_grad_norm_(model.parameters(), cfg.max_grad_norm)
-            optimizer.step()
-            scheduler.step()
+            value = _train_step(model, task, cfg, rgb, target, teacher, optimizer, scheduler, desc, step)
             losses.append(value)
             images += rgb.shape[0]
             if step == min(start_step + 2, stop - 1):  # the first steps pay for allocation and caches
@@ -174,12 +157,47 @@ def finetune(model: nn.Module, task: Any, cfg: Any, *, device: torch.device | st
     finally:
         bar.close()
     seconds = time.perf_counter() - start
-    if timed_from is not None and images > timed_images:
-        rate = (images - timed_images) / max(time.perf_counter() - timed_from, 1e-9)
-    else:
-        rate = images / max(seconds, 1e-9)
+    rate = _images_per_s(images, seconds, timed_from, timed_images)
     if cfg.channels_last:
         model.to(memory_format=torch.contiguous_format)
     state = TrainState(step=stop, optimizer=optimizer.state_dict(), scheduler=scheduler.state_dict())
     return TrainResult(steps=stop - start_step, losses=tuple(losses), seconds=seconds, images_per_s=rate,
                        state=state)
+
+
+def _teacher(teacher: nn.Module | None, cfg: Any, device: torch.device,
+             memory_format: torch.memory_format) -> nn.Module | None:
+    """A copy of `teacher` to distill from where `cfg.distill` asks for it (the caller's stays as it is), else None."""
+    if teacher is not None and getattr(cfg, "distill", 0.0) > 0:
+        return copy.deepcopy(teacher).to(device, memory_format=memory_format).eval()
+    return None
+
+
+def _train_step(model: nn.Module, task: Any, cfg: Any, rgb: torch.Tensor, target: torch.Tensor,
+                teacher: nn.Module | None, optimizer: torch.optim.Optimizer, scheduler: Any, desc: str,
+                step: int) -> float:
+    """Step `step` of fine-tune `desc` on a batch: the task's loss (plus distillation from `teacher`), one
+    optimizer and schedule step; returns the loss, and raises TrainingDiverged when it is not finite."""
+    output = model(rgb)
+    loss = task.loss(output, target)
+    if teacher is not None:
+        with torch.no_grad():
+            teacher_output = teacher(rgb)
+        loss = loss + cfg.distill * distill_loss(task, output, teacher_output)
+    value = float(loss.detach())
+    if not math.isfinite(value):
+        raise TrainingDiverged(f"{desc}: loss became {value} at step {step}; lower the learning rate")
+    optimizer.zero_grad(set_to_none=True)
+    loss.backward()
+    if cfg.max_grad_norm is not None:
+        nn.utils.clip_grad_norm_(model.parameters(), cfg.max_grad_norm)
+    optimizer.step()
+    scheduler.step()
+    return value
+
+
+def _images_per_s(images: int, seconds: float, timed_from: float | None, timed_images: int) -> float:
+    """Throughput from the step after the first few (which pay for allocation and caches) where there is one."""
+    if timed_from is not None and images > timed_images:
+        return (images - timed_images) / max(time.perf_counter() - timed_from, 1e-9)
+    return images / max(seconds, 1e-9)
