@@ -80,6 +80,6 @@ def test_help_exits_zero_as_its_own_process(tmp_path):
         return script, proc.returncode, proc.stdout + proc.stderr
 
     with ThreadPoolExecutor(max_workers=max(2, os.cpu_count() or 2)) as pool:
-        failed = [(str(s.relative_to(BENCHMARKS)), rc, out[-400:]) for s, rc, out in pool.map(help_of, SCRIPTS + STUDIES)
-                  if rc != 0]
+        answers = pool.map(help_of, SCRIPTS + STUDIES)
+        failed = [(str(s.relative_to(BENCHMARKS)), rc, out[-400:]) for s, rc, out in answers if rc != 0]
     assert not failed

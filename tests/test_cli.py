@@ -74,7 +74,8 @@ def test_the_shipped_upconv_table_prices_the_upconv_fastdepth(repo_root, capsys)
 
 def test_profile_answers_with_weights_and_macs_where_the_table_cannot_price(repo_root, capsys):
     argv = ["profile", f"{repo_root}/experiments/fastdepth-quick.yaml", "--set", "model.checkpoint=null",
-            "--set", "input_size=[128, 128]", "--set", f"resource.table={repo_root}/latency_tables/fastdepth-ort-cpu-2t.csv"]
+            "--set", "input_size=[128, 128]",
+            "--set", f"resource.table={repo_root}/latency_tables/fastdepth-ort-cpu-2t.csv"]
     assert main(argv) == 2
     captured = capsys.readouterr()
     assert "total    weights    3.933 M   MACs" in captured.out

@@ -8,6 +8,7 @@ import pytest
 import torch
 from toys import TinyEncoderDecoder, ToyTask
 
+import netadapt.pruning.engine
 from netadapt.errors import ConfigError
 from netadapt.latency.paired import PairedRule, PairedSampler, decide, t_quantile
 from netadapt.pruning.engine import NetAdapt
@@ -315,3 +316,16 @@ def test_with_screening_every_fine_tuned_width_is_the_one_its_screen_score_judge
     assert fine_tuned and fine_tuned <= judged
     # the case this is about happened: some group screened at its hinted width and again at a measured one
     assert len(judged) > len({(i, g) for i, g, _ in judged})
+
+
+def test_on_a_measured_oracle_the_uniform_network_to_compare_is_matched_to_the_finals_measured_latency(
+        tmp_path, monkeypatch):
+    # This machine's end-to-end timing, made exact: every network at its true latency.
+    monkeypatch.setattr(netadapt.pruning.engine, "measured_latency",
+                        lambda timer, *models: [NoisyMachine.true_ms(m) for m in models])
+    run = _run(NoisyMachine(noise=0.0, drift=0.0), tmp_path, "ship", compare_uniform=True, max_iterations=2)
+    ship = run.summary["ship"]
+    na_ms, uniform_ms = ship["netadapt"]["latency_ms"], ship["uniform"]["latency_ms"]
+    assert uniform_ms / na_ms == pytest.approx(ship["uniform"]["resource"])  # the measured ratio it was matched at
+    assert abs(uniform_ms / na_ms - 1) <= 0.1  # as near as the 4-channel grid of the toy allows
+    assert ship["equal_latency"] == (abs(na_ms / uniform_ms - 1) <= 0.03)

@@ -297,11 +297,11 @@ class NetAdapt:
         baseline = uniform_baseline(rd.file("baseline.csv"), reference, example, self.cfg, self.task, self.device,
                                     finetune, initial, self._resource, checker)
         uniform = None
+        timer = create_oracle(self.cfg, "latency")  # the end-of-run timing: this machine, the configured runtime
         if self.na.compare_uniform:  # priced as the final network is, or by an absolute price on a measured oracle
             price = self._search.price(current) if self._search is not None else self._resource
             uniform = fine_tuned_counterpart(reference, current, example, self.cfg, self.task, self.device, finetune,
-                                             price, self.progress, self._log)
-        timer = create_oracle(self.cfg, "latency")  # the end-of-run timing: this machine, the configured runtime
+                                             price, self.progress, self._log, self._latency_ratio(timer, current))
         latency = measured_latency(timer, reference, current, *([uniform[0]] if uniform else []))
         summary = {
             "oracle": self.oracle.name, "unit": self.oracle.unit, "target": oracle_target(self.oracle),
@@ -323,6 +323,19 @@ class NetAdapt:
         summary.update(summary_extras(self.oracle, reference, current, deployed, budget_check))
         write_json_atomic(rd.file("summary.json"), summary)
         return summary
+
+    def _latency_ratio(self, timer: Any, final: nn.Module) -> Callable[[nn.Module], float] | None:
+        """Where the run prices this machine (the measured oracle, or a table of this device): a network's latency
+        over the final one's, timed beside it; None where the price is a count or another device's."""
+        report = table_device_of(self.oracle) or {}
+        if self.oracle.name != "latency" and report.get("same_device") is not True:
+            return None
+
+        def ratio(model: nn.Module) -> float:
+            final_ms, model_ms = measured_latency(timer, final, model)
+            return model_ms / final_ms
+
+        return ratio
 
     # ----- what the steps share -----------------------------------------------------------------------------------
     # The fine-tunes, the proposal job, the screen and the latency-per-MAC learning reach the collaborators through

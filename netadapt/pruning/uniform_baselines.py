@@ -13,7 +13,7 @@ from torch import nn
 
 from netadapt.latency.paired import PairedSampler
 from netadapt.pruning.proposal import proposal_seed
-from netadapt.pruning.ship import uniform_counterpart
+from netadapt.pruning.ship import measured_match, uniform_counterpart
 from netadapt.pruning.uniform import uniformly_pruned
 from netadapt.runs.config import RunConfig
 from netadapt.runs.rundir import read_rows, write_rows
@@ -53,14 +53,22 @@ def uniform_baseline(path: Path, reference: nn.Module, example: torch.Tensor, cf
 def fine_tuned_counterpart(reference: nn.Module, current: nn.Module, example: torch.Tensor, cfg: RunConfig,
                            task: Any, device: torch.device, train: Callable[..., Any],
                            price: Callable[[nn.Module], float], progress: bool,
-                           log: Callable[[str], None]) -> tuple[nn.Module, dict]:
+                           log: Callable[[str], None],
+                           ratio: Callable[[nn.Module], float] | None = None) -> tuple[nn.Module, dict]:
     """The uniform network at `current`'s `price`, given the final's long-term fine-tune, with its test
-    metrics."""
+    metrics. `ratio` (where the price is this machine's latency): a network's measured latency over `current`'s,
+    timed beside it; the factor is then moved until the two measure alike (netadapt.pruning.ship.measured_match)."""
     na = cfg.netadapt
     counterpart = uniform_counterpart(reference, example, price, price(current), na.granularity, na.min_channels,
                                       na.exclude)
+    matched = "price"
+    if ratio is not None:
+        counterpart = measured_match(lambda s: uniformly_pruned(reference, example, s, na.granularity,
+                                                                na.min_channels, exclude=na.exclude),
+                                     ratio, counterpart)
+        matched = f"measured latency ({counterpart.resource:.3f} of it)"
     model = counterpart.model
-    log(f"uniform x{counterpart.scale:g} at the final network's price: long-term fine-tune "
+    log(f"uniform x{counterpart.scale:g} at the final network's {matched}: long-term fine-tune "
         f"({na.long_term.steps} steps)")
     train(model, task, na.long_term, device=device, seed=cfg.seed + 1, workers=cfg.data.workers, progress=progress,
           teacher=reference, desc="uniform")
