@@ -122,6 +122,7 @@ def test_a_remote_executor_refuses_a_task_the_config_does_not_build(tmp_path):
     assert not (tmp_path / "run").exists()  # refused before any work
 
 
+@pytest.mark.slow  # over 10 s; run with -m slow
 def test_a_remote_executor_runs_jobs_from_the_config_alone(tmp_path, monkeypatch):
     seen = []
 
@@ -198,6 +199,7 @@ def proposals(run_dir):
     return pd.read_csv(Path(run_dir) / "proposals.csv").sort_values(["iteration", "group"]).reset_index(drop=True)
 
 
+@pytest.mark.slow  # over 10 s; run with -m slow
 def test_quick_fastdepth_reaches_the_same_widths_on_ray_as_sequentially(sequential_run, tmp_path):
     clean, clean_dir = sequential_run
     ray_result = quick_run(tmp_path / "ray", "executor.name=ray")
@@ -228,6 +230,7 @@ def always_dies(group):
     return evaluate
 
 
+@pytest.mark.slow  # over 10 s; run with -m slow
 def test_a_killed_worker_is_retried_and_the_run_completes(sequential_run, tmp_path, monkeypatch):
     clean, clean_dir = sequential_run
     victim = proposals(clean_dir)["group"][0]
@@ -238,6 +241,7 @@ def test_a_killed_worker_is_retried_and_the_run_completes(sequential_run, tmp_pa
     assert result.widths == clean.widths
 
 
+@pytest.mark.slow  # over 10 s; run with -m slow
 def test_a_task_that_always_dies_ends_as_a_failed_proposal(sequential_run, tmp_path, monkeypatch):
     _, clean_dir = sequential_run
     victim = proposals(clean_dir)["group"][0]
@@ -310,6 +314,7 @@ class InterruptAfter:
                 raise KeyboardInterrupt
 
 
+@pytest.mark.slow  # over 10 s; run with -m slow
 def test_an_interrupted_ray_run_resumes_to_the_same_widths(sequential_run, tmp_path):
     clean, clean_dir = sequential_run
     first = int((proposals(clean_dir)["iteration"] == 0).sum())

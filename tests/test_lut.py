@@ -214,6 +214,7 @@ def test_lut_oracle_fast_path_matches_tracing_the_model():
     assert oracle.predict_widths(reference_widths(cfg)) == pytest.approx(oracle.resource(model))
 
 
+@pytest.mark.slow  # over 10 s; run with -m slow
 def test_the_pricer_prices_every_pruned_descendant_as_tracing_does_and_the_search_finds_the_same_widths():
     import torch
 
@@ -316,7 +317,6 @@ def test_table_without_signature_clock_reads_as_wall_time_and_kernel_round_trips
 
 def test_rebuild_does_not_reuse_entries_timed_on_another_clock_or_another_device(tmp_path):
     from netadapt.latency.build_lut import BuildOptions, _backend_version, _reusable
-
     from netadapt.latency.fingerprint import device_fingerprint
 
     cfg = tiny_config()

@@ -709,6 +709,7 @@ def clean_cli_run(toy_cli):
     return outcome(out)
 
 
+@pytest.mark.slow  # over 10 s; run with -m slow
 def test_sigkill_at_five_moments_then_resume_reaches_the_uninterrupted_widths(toy_cli, clean_cli_run):
     out = toy_cli.folder / "killed"
     plan = ["random", "checkpoint-write", "long-term", "random", "random"]

@@ -95,6 +95,7 @@ def test_a_conv_with_other_padding_is_refused_by_name():
         trace_signatures(model, SIZE)
 
 
+@pytest.mark.slow  # over 10 s; run with -m slow
 def test_a_resnet_fastdepth_has_no_config_space_but_a_channel_group_one():
     cfg = fastdepth("resnet18", "upproj", "none")
     assert config_space(cfg) is None

@@ -121,6 +121,7 @@ def test_train_cli_reports_the_tasks_own_metrics(write_yaml, tmp_path, capsys):
                      capsys.readouterr().out.splitlines()[-2])
 
 
+@pytest.mark.slow  # over 10 s; run with -m slow
 def test_two_processes_train_the_same_reference(write_yaml, tmp_path):
     path = write_yaml(
         "name: tiny\ninput_size: [64, 64]\ndevice: cpu\nseed: 5\n"
