@@ -70,6 +70,18 @@ def test_an_import_of_a_model_family_into_latency_measurement_breaks_a_contract_
     assert f"netadapt.latency.roofline -> netadapt.models.fastdepth (l.{line})" in proc.stdout
 
 
+def test_every_function_reads_in_one_screen_and_the_engine_stays_a_loop():
+    long_functions, engine_lines = [], None
+    for path in sorted((REPO / "netadapt").rglob("*.py")):
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)) and node.end_lineno - node.lineno >= 60:
+                long_functions.append(f"{path.relative_to(REPO)}:{node.lineno} {node.name}")
+            if isinstance(node, ast.ClassDef) and node.name == "NetAdapt":
+                engine_lines = node.end_lineno - node.lineno + 1
+    assert long_functions == []  # at most 60 lines each: split a longer one into named steps
+    assert engine_lines is not None and engine_lines < 300  # the loop; its steps live in collaborators
+
+
 def test_the_measuring_layers_take_typed_sections_of_the_run_config_not_any():
     untyped = []
     for path in sorted(p for layer in ("latency", "oracles") for p in (REPO / "netadapt" / layer).rglob("*.py")):
