@@ -25,29 +25,28 @@ def test_every_import_contract_is_kept():
     assert "Contracts: 8 kept, 0 broken." in proc.stdout
 
 
-def test_an_import_of_a_model_family_into_the_engine_breaks_a_contract_naming_it(tmp_path):
+def inject_import(tmp_path, module: str, anchor: str, statement: str) -> tuple[subprocess.CompletedProcess, int]:
+    """lint-imports on a copy of the package with `statement` inserted before `anchor` in `module` (a path under
+    netadapt/): its output and the line the import landed on."""
     shutil.copytree(REPO / "netadapt", tmp_path / "netadapt", ignore=shutil.ignore_patterns("__pycache__"))
     shutil.copy(REPO / "pyproject.toml", tmp_path / "pyproject.toml")
-    engine = tmp_path / "netadapt" / "pruning" / "engine.py"
-    text = engine.read_text()
-    anchor = "from netadapt.pruning.groups import"
-    engine.write_text(text.replace(anchor, "from netadapt.models.fastdepth import FastDepth  # noqa\n" + anchor, 1))
-    line = engine.read_text().splitlines().index("from netadapt.models.fastdepth import FastDepth  # noqa") + 1
-    proc = lint_imports(tmp_path)
+    path = tmp_path / "netadapt" / module
+    path.write_text(path.read_text().replace(anchor, f"{statement}  # noqa\n" + anchor, 1))
+    line = path.read_text().splitlines().index(f"{statement}  # noqa") + 1
+    return lint_imports(tmp_path), line
+
+
+def test_an_import_of_a_model_family_into_the_engine_breaks_a_contract_naming_it(tmp_path):
+    proc, line = inject_import(tmp_path, "pruning/engine.py", "from netadapt.pruning.groups import",
+                               "from netadapt.models.fastdepth import FastDepth")
     assert proc.returncode == 1
     assert "netadapt.pruning is not allowed to import netadapt.models:" in proc.stdout
     assert f"netadapt.pruning.engine -> netadapt.models.fastdepth (l.{line})" in proc.stdout
 
 
 def test_an_import_of_a_concrete_oracle_into_the_engine_breaks_a_contract_naming_it(tmp_path):
-    shutil.copytree(REPO / "netadapt", tmp_path / "netadapt", ignore=shutil.ignore_patterns("__pycache__"))
-    shutil.copy(REPO / "pyproject.toml", tmp_path / "pyproject.toml")
-    engine = tmp_path / "netadapt" / "pruning" / "engine.py"
-    text = engine.read_text()
-    anchor = "from netadapt.pruning.groups import"
-    engine.write_text(text.replace(anchor, "from netadapt.oracles.latency import LatencyOracle  # noqa\n" + anchor, 1))
-    line = engine.read_text().splitlines().index("from netadapt.oracles.latency import LatencyOracle  # noqa") + 1
-    proc = lint_imports(tmp_path)
+    proc, line = inject_import(tmp_path, "pruning/engine.py", "from netadapt.pruning.groups import",
+                               "from netadapt.oracles.latency import LatencyOracle")
     assert proc.returncode == 1
     assert "Contracts: 7 kept, 1 broken." in proc.stdout
     broken = proc.stdout.split("Broken contracts", 1)[1]
@@ -57,14 +56,8 @@ def test_an_import_of_a_concrete_oracle_into_the_engine_breaks_a_contract_naming
 
 
 def test_an_import_of_a_model_family_into_latency_measurement_breaks_a_contract_naming_it(tmp_path):
-    shutil.copytree(REPO / "netadapt", tmp_path / "netadapt", ignore=shutil.ignore_patterns("__pycache__"))
-    shutil.copy(REPO / "pyproject.toml", tmp_path / "pyproject.toml")
-    roofline = tmp_path / "netadapt" / "latency" / "roofline.py"
-    text = roofline.read_text()
-    anchor = "from netadapt.latency.onnx_graph import"
-    roofline.write_text(text.replace(anchor, "from netadapt.models.fastdepth import FastDepth  # noqa\n" + anchor, 1))
-    line = roofline.read_text().splitlines().index("from netadapt.models.fastdepth import FastDepth  # noqa") + 1
-    proc = lint_imports(tmp_path)
+    proc, line = inject_import(tmp_path, "latency/roofline.py", "from netadapt.latency.onnx_graph import",
+                               "from netadapt.models.fastdepth import FastDepth")
     assert proc.returncode == 1
     assert "netadapt.latency is not allowed to import netadapt.models:" in proc.stdout
     assert f"netadapt.latency.roofline -> netadapt.models.fastdepth (l.{line})" in proc.stdout
