@@ -10,7 +10,7 @@ from toys import TinyEncoderDecoder, ToyTask
 
 import netadapt.pruning.engine
 from netadapt.errors import ConfigError
-from netadapt.latency.paired import PairedRule, PairedSampler, decide, t_quantile
+from netadapt.latency.paired import PairedRule, PairedSampler, TimerPool, decide, t_quantile
 from netadapt.pruning.engine import NetAdapt
 from netadapt.runs.config import config_from_dict
 
@@ -44,6 +44,29 @@ def test_rounds_are_kept_per_shape_and_reused_for_another_step():
     assert sampler.rounds_timed == 3 and calls == ["small"]
     assert not sampler.saving(lambda: "small", "small", 0.3).meets  # same rounds, another question
     assert sampler.rounds_timed == 3 and calls == ["small"]
+
+
+def test_a_confirmation_s_fresh_rounds_reuse_the_searched_network_s_warm_session():
+    made = []
+
+    def timer_for(model):
+        made.append(model)
+        return lambda n: 8.0
+
+    search = PairedSampler(lambda n: 10.0, timer_for, PairedRule(min_rounds=3, max_rounds=5))
+    assert search.saving(lambda: "small", "small", 0.1).meets
+    confirm = search.fresh()
+    assert confirm.saving(lambda: "small", "small", 0.1).meets
+    assert confirm.rounds_timed == 3  # rounds of its own ...
+    assert made == ["small"]  # ... on the session the search warmed up
+
+
+def test_the_pool_holds_the_most_recently_timed_sessions_only():
+    made = []
+    pool = TimerPool(lambda model: made.append(model) or (lambda n: 1.0), keep=2)
+    for key in ["a", "b", "a", "c", "a", "b"]:
+        pool.timer(key, lambda key=key: key)
+    assert made == ["a", "b", "c", "b"]  # "b" was the oldest when "c" came, "a" was used again each time
 
 
 def test_a_bad_confidence_is_refused_in_one_line():

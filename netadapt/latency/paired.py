@@ -13,7 +13,8 @@ round, so the test peeks; with three rounds a sample's spread is often small by 
 out resolved, hence at least five (a toy machine with 5% noise per reading chose a wrong width at three, the same
 widths as a noiseless one at five: tests/test_paired.py). Each candidate's rounds are kept
 per shape, so a second question about the same shape (another step, a resumed search) reuses them and adds only
-what it needs.
+what it needs; the last few candidates' warm sessions are kept too (TimerPool), so a confirmation's fresh rounds of
+a width just searched start at once.
 """
 
 from __future__ import annotations
@@ -24,7 +25,7 @@ import statistics
 from dataclasses import dataclass
 from typing import Callable, Hashable
 
-__all__ = ["PairedRule", "PairedSaving", "PairedSampler", "decide", "t_quantile", "CONFIDENCES", "chained_bound"]
+__all__ = ["PairedRule", "PairedSaving", "PairedSampler", "TimerPool", "decide", "t_quantile", "CONFIDENCES", "chained_bound"]
 
 # One-sided Student t quantiles, degrees of freedom 1..30; beyond 30 the normal quantile (last entry).
 _T = {
@@ -103,23 +104,49 @@ def chained_bound(parent_bound: float, saving: float, bound: float) -> float:
 BlockTimer = Callable[[int], float]  # times `calls` calls of one network, returns their median in ms
 
 
+class TimerPool:
+    """The block timers (runtime sessions, warmed up) of the networks a sitting timed last, by shape key: a network
+    measured again in the same sitting (a confirmation right after its search, a re-measurement) reuses its warm
+    session instead of exporting, loading and warming up another. At most `keep` are held."""
+
+    def __init__(self, timer_for: Callable[[object], BlockTimer], keep: int = 4):
+        self._timer_for = timer_for
+        self._keep = keep
+        self._timers: dict[Hashable, BlockTimer] = {}
+
+    def timer(self, key: Hashable, network: Callable[[], object]) -> BlockTimer:
+        """The timer of the network `key` names, made from `network()` if none is held; most recent last."""
+        found = self._timers.pop(key, None)
+        if found is None:
+            found = self._timer_for(network())
+        self._timers[key] = found
+        while len(self._timers) > self._keep:
+            del self._timers[next(iter(self._timers))]
+        return found
+
+
 class PairedSampler:
     """Compares candidates with one parent network, paired round by round, rounds kept per candidate shape.
 
         >>> sampler = PairedSampler(oracle.block_timer(parent), oracle.block_timer, rule)
         >>> sampler.saving(lambda: candidate, key=("encoder.3", 96), required=0.025).meets
+
+    `timer_for` makes a candidate's block timer, or is a TimerPool that a sibling sampler shares (`fresh`).
     """
 
-    def __init__(self, parent: BlockTimer, timer_for: Callable[[object], BlockTimer], rule: PairedRule):
+    def __init__(self, parent: BlockTimer, timer_for: Callable[[object], BlockTimer] | TimerPool, rule: PairedRule):
         self._parent = parent
-        self._timer_for = timer_for
+        self._pool = timer_for if isinstance(timer_for, TimerPool) else TimerPool(timer_for)
         self.rule = rule
         self._rounds: dict[Hashable, list[float]] = {}
-        self._timers: dict[Hashable, BlockTimer] = {}
         self.rounds_timed = 0
 
-    def _round(self, key: Hashable) -> float:
-        candidate = self._timers[key]
+    def fresh(self, rule: PairedRule | None = None) -> "PairedSampler":
+        """A sampler against the same parent, with none of this one's rounds (a confirmation's fresh rounds),
+        sharing its parent's session and the candidates' warm sessions."""
+        return PairedSampler(self._parent, self._pool, rule or self.rule)
+
+    def _round(self, key: Hashable, candidate: BlockTimer) -> float:
         calls = self.rule.round_calls
         if len(self._rounds[key]) % 2 == 0:
             parent_ms, candidate_ms = self._parent(calls), candidate(calls)
@@ -130,26 +157,24 @@ class PairedSampler:
         return 1.0 - candidate_ms / parent_ms
 
     def saving(self, candidate: Callable[[], object], key: Hashable, required: float) -> PairedSaving:
-        """Whether the network `candidate()` builds (`key` names its shape; it is built only if rounds are needed)
-        saves at least `required` of the parent."""
+        """Whether the network `candidate()` builds (`key` names its shape; it is built only if rounds are needed
+        and no warm session of it is held) saves at least `required` of the parent."""
         rounds = self._rounds.setdefault(key, [])
+        timer = None
         while True:
             verdict = decide(rounds, required, self.rule)
             if verdict is not None:
-                self._timers.pop(key, None)  # its runtime session; the rounds stay
                 return verdict
-            if key not in self._timers:
-                self._timers[key] = self._timer_for(candidate())
-            rounds.append(self._round(key))
+            timer = timer or self._pool.timer(key, candidate)
+            rounds.append(self._round(key, timer))
 
     def remeasure(self, candidate: Callable[[], object], key: Hashable, required: float) -> PairedSaving:
         """`saving` again with `max_rounds` fresh rounds added to the ones `key` has: for a verdict that
         contradicts what else is known (a table of this machine), measured again rather than believed. The
         verdict is on all rounds together."""
         rounds = self._rounds.setdefault(key, [])
-        self._timers[key] = self._timer_for(candidate())
+        timer = self._pool.timer(key, candidate)
         for _ in range(self.rule.max_rounds):
-            rounds.append(self._round(key))
-        self._timers.pop(key, None)
+            rounds.append(self._round(key, timer))
         every = dataclasses.replace(self.rule, min_rounds=len(rounds), max_rounds=len(rounds))
         return decide(rounds, required, every)  # all rounds at once: decide always answers

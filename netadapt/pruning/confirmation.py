@@ -28,13 +28,17 @@ from netadapt.pruning.paired_search import PairedSearch
 from netadapt.pruning.proposal import Proposal
 from netadapt.runs.rundir import RunDir
 
-__all__ = ["TABLE_SAVING_TOLERANCE", "chained_interval", "paired_sampler", "reference_checker", "screen_order",
+__all__ = ["TABLE_SAVING_TOLERANCE", "CONFIRM_STEPS", "confirm_cut", "chained_interval", "paired_sampler", "reference_checker", "screen_order",
            "confirm_proposals", "confirm_screened", "plausible", "confirms_stop", "check_stop"]
 
 # A measured saving further than this (a share of the parent's latency) plus its own bound from what this machine's
 # table predicts for the same cut is measured again before it is believed (the table's error on savings was at
 # most about a point where it was built: docs/latency.md).
 TABLE_SAVING_TOLERANCE = 0.03
+
+# How many grid steps further a searched cut that fresh rounds do not confirm is taken before the next group is
+# searched instead.
+CONFIRM_STEPS = 2
 
 Log = Callable[[str], None]
 Measured = dict[Proposal, tuple[float, bool, float]]  # proposal -> (measured saving, confirmed, its bound)
@@ -141,10 +145,9 @@ def _measure_screened(search: PairedSearch, sampler: PairedSampler, confirmer: P
             choice = search.search(current, group, required, sampler, resource, macs, p.width)
             if choice is None:
                 continue
-            q = Proposal(p.iteration, p.group, p.group_index, choice.width, choice.resource)
-            verdict = confirmer.saving(lambda q=q: pruned_copy(current, groups[q.group_index], q.width),
-                                       (q.group, q.width), required)
-            verdict = plausible(search, confirmer, current, groups, q, verdict, required, log)
+            q, verdict = confirm_cut(search, confirmer, current, groups,
+                                      Proposal(p.iteration, p.group, p.group_index, choice.width, choice.resource),
+                                      resource, required, log)
             measured[q] = (verdict.mean, verdict.meets, verdict.bound)
             if verdict.meets:
                 keep.append(q)
@@ -159,6 +162,31 @@ def _measure_screened(search: PairedSearch, sampler: PairedSampler, confirmer: P
             log(f"iteration {keep[0].iteration}: no searched width's saving is confirmed by fresh rounds; "
                 f"fine-tuning the searched ones, recorded as unconfirmed")
     return keep, measured, target
+
+
+def confirm_cut(search: PairedSearch, confirmer: PairedSampler, current: nn.Module, groups: list[ChannelGroup],
+                 q: Proposal, resource: float, required: float, log: Log) -> tuple[Proposal, PairedSaving]:
+    """The searched cut `q` confirmed by fresh rounds; where they do not confirm it, the group cut one grid step
+    further, measured afresh, up to CONFIRM_STEPS times. The search stops at the widest width its own rounds say
+    meets the step, so that width's true saving is often just short of it; the next width down is the step's
+    answer in this group far more cheaply than a search of another group. Returns the last cut measured (a
+    narrowed one priced by its fresh rounds)."""
+    def fresh(q: Proposal) -> PairedSaving:
+        verdict = confirmer.saving(lambda: pruned_copy(current, groups[q.group_index], q.width), (q.group, q.width),
+                                   required)
+        return plausible(search, confirmer, current, groups, q, verdict, required, log)
+
+    verdict = fresh(q)
+    for _ in range(CONFIRM_STEPS):
+        narrower = search.narrower(groups[q.group_index], q.width)
+        if verdict.meets or narrower is None:
+            break
+        log(f"iteration {q.iteration}: {q.group}@{q.width} saves {verdict.mean:.1%} in fresh rounds, short of "
+            f"{required:.1%}; measuring {q.group}@{narrower}")
+        q = dataclasses.replace(q, width=narrower)
+        verdict = fresh(q)
+        q = dataclasses.replace(q, resource=resource * (1 - verdict.mean))
+    return q, verdict
 
 
 def plausible(search: PairedSearch, sampler: PairedSampler, model: nn.Module, groups: list[ChannelGroup],

@@ -241,7 +241,7 @@ class NetAdapt:
         if self._confirms_steps and to_run:
             measuring = time.perf_counter()
             if lazy:
-                confirmer = paired_sampler(current, self.oracle, self._confirm_rule)
+                confirmer = sampler.fresh(self._confirm_rule)  # fresh rounds, the same warm sessions
                 to_run = confirm_screened(it, to_run, self._search, sampler, confirmer, self.oracle.unit,
                                           self._screen, self._log)
                 search += time.perf_counter() - measuring  # the paired searches and confirmations

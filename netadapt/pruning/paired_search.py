@@ -7,6 +7,7 @@ chosen cut: later iterations start near the answer. Only the search's cost depen
 
 from __future__ import annotations
 
+import math
 from typing import Callable
 
 from torch import nn
@@ -15,7 +16,7 @@ from netadapt.latency.paired import PairedSampler
 from netadapt.plugins.oracles import Oracle
 from netadapt.pruning.floors import WidthFloors
 from netadapt.pruning.groups import ChannelGroup, pruned_copy
-from netadapt.pruning.search import WidthChoice, search_width, search_width_paired
+from netadapt.pruning.search import WidthChoice, candidate_widths, search_width, search_width_paired
 
 __all__ = ["PairedSearch"]
 
@@ -31,6 +32,9 @@ class PairedSearch:
         self.granularity = granularity
         self.latency_per_mac: dict[str, float] = {}  # per group, learned from its last chosen cut
         self._learn = learn if learn is not None else self.learn  # what each chosen cut is reported to
+        # The table's pricer of the network last priced: checking that a template reproduces a network costs an
+        # export, and an iteration prices the same parent for every group it searches.
+        self._priced: tuple[nn.Module, Callable[[nn.Module], float]] | None = None
 
     def start(self, model: nn.Module, group: ChannelGroup, required: float, macs: float) -> WidthChoice | None:
         """Where a paired search for a cut saving `required` of `model`'s latency starts: the width the table says
@@ -60,10 +64,20 @@ class PairedSearch:
         if mac_saving > 0 and saving > 0:
             self.latency_per_mac[group.name] = saving / mac_saving
 
+    def narrower(self, group: ChannelGroup, width: int) -> int | None:
+        """The next width below `width` on `group`'s grid that an iteration may cut it to, or None."""
+        below = candidate_widths(width, math.lcm(self.granularity, group.multiple_of), self.floors.narrowest(group))
+        return below[0] if below else None
+
     def table_price(self, model: nn.Module) -> Callable[[nn.Module], float]:
-        """The table's price of `model` and its pruned copies (its fast pricer where it has one)."""
+        """The table's price of `model` and its pruned copies (its fast pricer where it has one); the last
+        network's pricer is kept (the network itself is held, so it cannot be another one at the same address)."""
+        if self._priced is not None and self._priced[0] is model:
+            return self._priced[1]
         pricer = self.table.pricer_for(model)
-        return pricer if pricer is not None else self.table.resource
+        price = pricer if pricer is not None else self.table.resource
+        self._priced = (model, price)
+        return price
 
     def price(self, model: nn.Module) -> Callable[[nn.Module], float]:
         """An absolute price for `model` and its pruned copies where a measured oracle gives none: the table's,
