@@ -32,14 +32,18 @@ def test_the_t_bound_decides_meets_misses_or_asks_for_more():
     assert verdict.meets and not verdict.resolved and verdict.rounds == 6
 
 
+def recording_timers(made: list, ms: float = 8.0):
+    """A `timer_for` whose timers read `ms` for every block, recording each network it makes a timer for."""
+    def timer_for(model):
+        made.append(model)
+        return lambda n: ms
+
+    return timer_for
+
+
 def test_rounds_are_kept_per_shape_and_reused_for_another_step():
     calls = []
-
-    def timer_for(model):
-        calls.append(model)
-        return lambda n: 8.0
-
-    sampler = PairedSampler(lambda n: 10.0, timer_for, PairedRule(min_rounds=3, max_rounds=5))
+    sampler = PairedSampler(lambda n: 10.0, recording_timers(calls), PairedRule(min_rounds=3, max_rounds=5))
     assert sampler.saving(lambda: "small", "small", 0.1).meets  # saves 20%, exactly, every round
     assert sampler.rounds_timed == 3 and calls == ["small"]
     assert not sampler.saving(lambda: "small", "small", 0.3).meets  # same rounds, another question
@@ -48,12 +52,7 @@ def test_rounds_are_kept_per_shape_and_reused_for_another_step():
 
 def test_a_confirmation_s_fresh_rounds_reuse_the_searched_network_s_warm_session():
     made = []
-
-    def timer_for(model):
-        made.append(model)
-        return lambda n: 8.0
-
-    search = PairedSampler(lambda n: 10.0, timer_for, PairedRule(min_rounds=3, max_rounds=5))
+    search = PairedSampler(lambda n: 10.0, recording_timers(made), PairedRule(min_rounds=3, max_rounds=5))
     assert search.saving(lambda: "small", "small", 0.1).meets
     confirm = search.fresh()
     assert confirm.saving(lambda: "small", "small", 0.1).meets
@@ -63,7 +62,7 @@ def test_a_confirmation_s_fresh_rounds_reuse_the_searched_network_s_warm_session
 
 def test_the_pool_holds_the_most_recently_timed_sessions_only():
     made = []
-    pool = TimerPool(lambda model: made.append(model) or (lambda n: 1.0), keep=2)
+    pool = TimerPool(recording_timers(made), keep=2)
     for key in ["a", "b", "a", "c", "a", "b"]:
         pool.timer(key, lambda key=key: key)
     assert made == ["a", "b", "c", "b"]  # "b" was the oldest when "c" came, "a" was used again each time
