@@ -25,7 +25,8 @@ import statistics
 from dataclasses import dataclass
 from typing import Callable, Hashable
 
-__all__ = ["PairedRule", "PairedSaving", "PairedSampler", "TimerPool", "decide", "t_quantile", "CONFIDENCES", "chained_bound"]
+__all__ = ["PairedRule", "PairedSaving", "PairedSampler", "TimerPool", "decide", "t_quantile", "CONFIDENCES",
+           "chained_bound"]
 
 # One-sided Student t quantiles, degrees of freedom 1..30; beyond 30 the normal quantile (last entry).
 _T = {

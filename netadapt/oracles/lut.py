@@ -135,23 +135,13 @@ def _stderr(message: str) -> None:
     print(message, file=sys.stderr, flush=True)
 
 
-_TOLD: set[str] = set()  # where this process's tables came from, said already
-
-
-def _tell_once(message: str) -> None:
-    """`message` on stderr, unless this process said it before (a run makes its oracle more than once)."""
-    if message not in _TOLD:
-        _TOLD.add(message)
-        _stderr(message)
-
-
 @register_oracle("lut")
 def _lut(setup: LutSetup) -> LutOracle:
     origin = ""
     if setup.resource.table == AUTO:
         found = table_for_this_machine(setup, progress=_stderr)
         table, origin = found.table, found.describe()
-        _tell_once(origin)
+        _stderr(origin)
         table.check_for_run(tuple(setup.input_size))
     else:
         table = load_table_for(setup)

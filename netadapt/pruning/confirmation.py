@@ -28,8 +28,9 @@ from netadapt.pruning.paired_search import PairedSearch
 from netadapt.pruning.proposal import Proposal
 from netadapt.runs.rundir import RunDir
 
-__all__ = ["TABLE_SAVING_TOLERANCE", "CONFIRM_STEPS", "confirm_cut", "chained_interval", "paired_sampler", "reference_checker", "screen_order",
-           "confirm_proposals", "confirm_screened", "plausible", "confirms_stop", "check_stop"]
+__all__ = ["TABLE_SAVING_TOLERANCE", "CONFIRM_STEPS", "confirm_cut", "chained_interval", "paired_sampler",
+           "reference_checker", "screen_order", "confirm_proposals", "confirm_screened", "plausible", "confirms_stop",
+           "check_stop"]
 
 # A measured saving further than this (a share of the parent's latency) plus its own bound from what this machine's
 # table predicts for the same cut is measured again before it is believed (the table's error on savings was at
