@@ -1,6 +1,7 @@
 # FastDepth pruned with NetAdapt end to end in a few minutes on a 2-core CPU: the flagship's pipeline
 # (experiments/fastdepth.yaml) on fewer, larger steps. The shipped reference network, 224x224, the CPU
-# latency-table oracle, budget 60% of the initial latency in steps of 8% (decaying by 0.96), screening to the
+# latency-table oracle, budget 55% of the initial latency in steps of 8% (decaying by 0.96), no iteration taking
+# more than a third of a group's channels (a step no group can make within that is halved), screening to the
 # best 2 proposals, 5-step distilled short-term fine-tunes, a 200-step long-term fine-tune; the end-to-end timing
 # of reference and result takes 200 interleaved calls each, as this shared machine is noisy.
 name: fastdepth-quick
@@ -28,14 +29,15 @@ resource:
   backend: onnxruntime
   device: cpu
   threads: 2
-  budget: 0.6
+  budget: 0.55
   repeats: 200
 netadapt:
   granularity: 8
   min_channels: 8
   initial_reduction: 0.08
   decay: 0.96
-  max_iterations: 8
+  max_iterations: 20
+  max_cut: 0.33  # docs/studies/quick-levers.md: larger cuts fall below uniform scaling after 5 steps
   selection: accuracy
   top_k: 2
   bn_batches: 2

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import errno
 import json
+import math
 import os
 import random
 import re
@@ -466,6 +467,38 @@ def test_a_full_disk_mid_run_stops_it_and_keeps_the_last_good_files(tmp_path, mo
     assert temp_files(out) == []
     toy_engine(toy_config()).run(out, resume=True)
     assert comparable(out) == clean_engine_run
+
+
+def test_a_capped_run_stopped_mid_run_resumes_to_the_uninterrupted_widths_within_the_cap(tmp_path, monkeypatch):
+    import netadapt.io
+
+    capped = toy_config(max_cut=0.25, initial_reduction=0.2, compare_uniform=True)
+    toy_engine(capped).run(tmp_path / "clean")
+    clean = comparable(tmp_path / "clean")
+    original = netadapt.io._write_all
+    writes = []
+
+    def disk_fills_at_the_second_history_write(fh, data):
+        if re.match(r"^\.history\.csv\.[A-Za-z0-9_]{8}\.tmp$", Path(fh.name).name):
+            writes.append(len(data))
+            if len(writes) == 2:
+                enospc(fh, data)
+        original(fh, data)
+
+    monkeypatch.setattr(netadapt.io, "_write_all", disk_fills_at_the_second_history_write)
+    out = tmp_path / "stopped"
+    with pytest.raises(WriteFailed):
+        toy_engine(capped).run(out)
+    monkeypatch.setattr(netadapt.io, "_write_all", original)
+    assert len(RunDir(out).history()) == 1
+    toy_engine(capped).run(out, resume=True)
+    assert comparable(out) == clean
+    widths = {"enc1.0+dec1.0": 16, "enc2.0": 32}  # TinyEncoderDecoder(16)'s groups before the first cut
+    assert set(clean["widths"]) == set(widths)
+    for row in clean["history"]:  # no cut took more than a quarter of its group, rounded up to the grid
+        assert int(row["width"]) >= math.ceil(0.75 * widths[row["group"]]), row
+        widths[row["group"]] = int(row["width"])
+    assert "ship" in json.loads((out / "summary.json").read_text())
 
 
 def test_rewind_forgets_the_later_iterations_and_a_resume_redoes_them(tmp_path, clean_engine_run):

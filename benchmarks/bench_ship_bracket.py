@@ -1,0 +1,119 @@
+"""NetAdapt against uniform scaling at equal measured latency: a finished run's uniform counterpart bracketed.
+
+    python benchmarks/bench_ship_bracket.py runs/quick-search/cap33it15-s0 runs/quick-search/cap33it15-s1 \
+        --sittings 5 --out benchmarks/results/ship_bracket.json
+
+A run with `netadapt.compare_uniform` gives one uniform network its final network's long-term fine-tune, matched to
+the final's latency in one sitting; on a shared machine the end-of-run sitting can put the pair several percent
+apart. Per run this bench times the reference, the final network and the uniform counterpart (rebuilt from the
+reference at the run's factor) in one sitting; gives a second uniform network, on the other side of the final's
+latency (`--step` off the factor), the same long-term fine-tune (recipe, steps, seed and teacher as the run's) and
+scores it on the test split; times all four in `--sittings` more sittings (interleaved, each after waiting for a
+quiet machine); and reads the uniform curve's test metric at the final network's median latency by linear
+interpolation between the two uniform networks (extrapolation, and said so, where the two do not bracket it).
+Prints per run NetAdapt's test metric, the uniform one at equal measured latency, the difference, and the
+final's measured speedup; then the mean difference over the runs.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import time
+from pathlib import Path
+
+import torch
+
+from netadapt.app.export import checkpoint_model
+from netadapt.io import write_json_atomic
+from netadapt.latency.fingerprint import device_fingerprint
+from netadapt.latency.quiet import wait_until_quiet
+from netadapt.oracles.latency import LatencyOracle
+from netadapt.plugins.tasks import create_task
+from netadapt.pruning.finetune import finetune, resolve_device
+from netadapt.pruning.uniform import uniformly_pruned
+from netadapt.runs.config import load_config
+
+
+def timed(timer: LatencyOracle, models: list, sittings: int) -> list[list[float]]:
+    """Per sitting, each model's median ms, all interleaved; each sitting waits for a quiet machine first."""
+    out = []
+    for _ in range(sittings):
+        wait_until_quiet(max_wait=300)
+        out.append([t.median_ms for t in timer.measure_many(models)])
+    return out
+
+
+def at_latency(points: list[tuple[float, float]], latency: float) -> tuple[float, bool]:
+    """The metric of the line through two (latency, metric) points at `latency`, and whether they bracket it."""
+    (l0, m0), (l1, m1) = sorted(points)
+    return m0 + (m1 - m0) * (latency - l0) / (l1 - l0), l0 <= latency <= l1
+
+
+def bracket(run: Path, sittings: int, step: float) -> dict:
+    cfg = load_config(run / "config.yaml")
+    summary = json.loads((run / "summary.json").read_text())
+    if "ship" not in summary:
+        raise SystemExit(f"{run}: no uniform counterpart in summary.json (run it with netadapt.compare_uniform)")
+    na, metric = cfg.netadapt, summary["metric"]
+    reference, size = checkpoint_model(cfg.model.checkpoint)
+    final, _ = checkpoint_model(run / "final.pt")
+    example = torch.zeros(1, 3, *size)
+    scale = summary["ship"]["uniform"]["scale"]
+    uniform = uniformly_pruned(reference, example, scale, na.granularity, na.min_channels, exclude=na.exclude)
+    timer = LatencyOracle(size, backend=cfg.resource.backend, device="cpu", threads=cfg.resource.threads,
+                          warmup=20, repeats=200, rounds=10)
+    first = timed(timer, [reference.eval(), final.eval(), uniform.eval()], 1)[0]
+    other = round(scale + step if first[2] < first[1] else scale - step, 4)  # the other side of the final
+    print(f"{run}: uniform x{scale:g} measured {first[2] / first[1]:.3f} of the final network; fine-tuning "
+          f"uniform x{other:g} ({na.long_term.steps} long-term steps)", flush=True)
+    device = resolve_device(cfg.device)
+    task = create_task(cfg)
+    second = uniformly_pruned(reference, example, other, na.granularity, na.min_channels, exclude=na.exclude)
+    started = time.perf_counter()
+    finetune(second, task, na.long_term, device=device, seed=cfg.seed + 1, workers=cfg.data.workers,
+             progress=True, teacher=reference.to(device), desc=f"uniform x{other:g}")
+    second_test = task.evaluate(second, "test", device=device)[metric]
+    trained = time.perf_counter() - started
+    ms = timed(timer, [reference.cpu().eval(), final, uniform, second.cpu().eval()], sittings)
+    med = [statistics.median(m[i] for m in ms) for i in range(4)]
+    netadapt_test, uniform_test = summary["test_after"][metric], summary["ship"]["uniform"]["test"]
+    at_equal, bracketed = at_latency([(med[2], uniform_test), (med[3], second_test)], med[1])
+    return {"run": str(run), "metric": metric, "netadapt_test": netadapt_test,
+            "uniform": [{"scale": scale, "test": uniform_test}, {"scale": other, "test": second_test}],
+            "ms": ms, "median_ms": {"reference": med[0], "final": med[1], "uniform": med[2], "second": med[3]},
+            "speedup": statistics.median(m[0] / m[1] for m in ms),
+            "final_over_uniform": statistics.median(m[1] / m[2] for m in ms),
+            "uniform_at_final_latency": at_equal, "bracketed": bracketed,
+            "netadapt_minus_uniform": netadapt_test - at_equal, "fine_tune_seconds": round(trained, 1)}
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("runs", nargs="+", help="finished run directories with a uniform counterpart")
+    parser.add_argument("--sittings", type=int, default=5)
+    parser.add_argument("--step", type=float, default=0.04, help="the second uniform factor's distance")
+    parser.add_argument("--out", help="write the figures as JSON here")
+    args = parser.parse_args()
+    fingerprint = device_fingerprint("onnxruntime", "cpu", 2)
+    print(f"device: {fingerprint.describe()}")
+    rows = []
+    for run in args.runs:
+        rows.append(bracket(Path(run), args.sittings, args.step))
+        if args.out:
+            write_json_atomic(args.out, {"device": fingerprint.to_json(), "sittings": args.sittings,
+                                         "step": args.step, "runs": rows})
+    print(f"\n{'run':<40} {'NetAdapt':>8} {'uniform':>8} {'diff':>7} {'speedup':>7} {'final/uniform':>13}")
+    for r in rows:
+        note = "" if r["bracketed"] else "  (extrapolated)"
+        print(f"{r['run'][-40:]:<40} {r['netadapt_test']:8.4f} {r['uniform_at_final_latency']:8.4f} "
+              f"{r['netadapt_minus_uniform'] * 100:+6.2f}p {r['speedup']:6.2f}x {r['final_over_uniform']:13.3f}{note}")
+    diffs = [r["netadapt_minus_uniform"] * 100 for r in rows]
+    spread = f" (+- {statistics.stdev(diffs):.2f})" if len(diffs) > 1 else ""
+    print(f"mean NetAdapt - uniform at equal measured latency: {statistics.fmean(diffs):+.2f} points{spread} "
+          f"over {len(diffs)} runs")
+
+
+if __name__ == "__main__":
+    main()
