@@ -445,7 +445,8 @@ def clean_engine_run(tmp_path_factory):
     return comparable(out)
 
 
-def test_a_full_disk_mid_run_stops_it_and_keeps_the_last_good_files(tmp_path, monkeypatch, clean_engine_run):
+def fill_the_disk_at_the_second_history_write(monkeypatch) -> None:
+    """The second write of history.csv fails as on a full disk (`monkeypatch.undo()` frees the disk again)."""
     import netadapt.io
 
     original = netadapt.io._write_all
@@ -459,10 +460,14 @@ def test_a_full_disk_mid_run_stops_it_and_keeps_the_last_good_files(tmp_path, mo
         original(fh, data)
 
     monkeypatch.setattr(netadapt.io, "_write_all", disk_fills_at_the_second_history_write)
+
+
+def test_a_full_disk_mid_run_stops_it_and_keeps_the_last_good_files(tmp_path, monkeypatch, clean_engine_run):
+    fill_the_disk_at_the_second_history_write(monkeypatch)
     out = tmp_path / "run"
     with pytest.raises(WriteFailed, match=rf"^{out / 'history.csv'}: could not write it \(No space left on device\)"):
         toy_engine(toy_config()).run(out)
-    monkeypatch.setattr(netadapt.io, "_write_all", original)
+    monkeypatch.undo()
     assert [r["iteration"] for r in RunDir(out).history()] == [0]  # the previous good file, and it verifies
     assert temp_files(out) == []
     toy_engine(toy_config()).run(out, resume=True)
@@ -470,26 +475,14 @@ def test_a_full_disk_mid_run_stops_it_and_keeps_the_last_good_files(tmp_path, mo
 
 
 def test_a_capped_run_stopped_mid_run_resumes_to_the_uninterrupted_widths_within_the_cap(tmp_path, monkeypatch):
-    import netadapt.io
-
     capped = toy_config(max_cut=0.25, initial_reduction=0.2, compare_uniform=True)
     toy_engine(capped).run(tmp_path / "clean")
     clean = comparable(tmp_path / "clean")
-    original = netadapt.io._write_all
-    writes = []
-
-    def disk_fills_at_the_second_history_write(fh, data):
-        if re.match(r"^\.history\.csv\.[A-Za-z0-9_]{8}\.tmp$", Path(fh.name).name):
-            writes.append(len(data))
-            if len(writes) == 2:
-                enospc(fh, data)
-        original(fh, data)
-
-    monkeypatch.setattr(netadapt.io, "_write_all", disk_fills_at_the_second_history_write)
+    fill_the_disk_at_the_second_history_write(monkeypatch)
     out = tmp_path / "stopped"
     with pytest.raises(WriteFailed):
         toy_engine(capped).run(out)
-    monkeypatch.setattr(netadapt.io, "_write_all", original)
+    monkeypatch.undo()
     assert len(RunDir(out).history()) == 1
     toy_engine(capped).run(out, resume=True)
     assert comparable(out) == clean
