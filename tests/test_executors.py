@@ -155,6 +155,7 @@ def test_the_ray_executor_refuses_cuda_without_gpus():
 # ----- on a local Ray instance ----------------------------------------------------------------------------------
 
 
+@pytest.mark.slow  # over 10 s; run with -m slow
 def test_the_ray_executor_stops_the_instance_it_started_and_keeps_the_sigterm_handler():
     ray = pytest.importorskip("ray")
     if ray.is_initialized():

@@ -21,6 +21,7 @@ def test_the_guide_has_files_and_steps():
     assert sum(1 for name, _ in blocks if not name) >= 4
 
 
+@pytest.mark.slow  # over 10 s; run with -m slow
 def test_the_guide_runs_from_an_empty_folder(tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
     monkeypatch.syspath_prepend(str(tmp_path))

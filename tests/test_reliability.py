@@ -751,6 +751,7 @@ def test_sigkill_at_five_moments_then_resume_reaches_the_uninterrupted_widths(to
     assert temp_files(out) == [] and not (out / LOCK_NAME).exists()
 
 
+@pytest.mark.slow  # over 10 s; run with -m slow
 def test_sigterm_stops_cleanly_the_lock_refuses_a_second_run_and_resume_matches(toy_cli, clean_cli_run):
     out = toy_cli.folder / "sigterm"
     proc = toy_cli.start(out, pause_at="long-term")
