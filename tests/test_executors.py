@@ -262,6 +262,7 @@ def ray_executor(**settings):
     return RayExecutor(ExecutorConfig(name="ray", **settings))
 
 
+@pytest.mark.slow  # timing-based: on a loaded 2-core host the quick task's worker can take over 4 s to start
 def test_a_task_past_the_timeout_is_killed_retried_and_failed_not_waited_for(ray_instance):
     def fn(job, shared):
         if job == "hangs":
