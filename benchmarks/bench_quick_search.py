@@ -9,11 +9,6 @@ one is resumed). Per run it prints the wall time, the iterations, the worst and 
 fine-tuned val metric over the run's own uniform baseline at the same resource (netadapt.app.trajectory; give the
 runs uniform factors down to the budget with --set netadapt.uniform_baseline=[...]), the final network's test metric,
 its measured speedup and, where netadapt.compare_uniform is on, which network to ship and by how much.
-
-One end-of-run sitting can put two networks several percent apart on a shared machine. With `--sittings N` (and
-netadapt.compare_uniform on) the bench then times every run's reference, final network and uniform counterpart
-(rebuilt from the reference at the run's factor) interleaved in N more sittings, each after waiting for a quiet
-machine, and prints the medians: both speedups and the final network's latency over the uniform one's.
 """
 
 from __future__ import annotations
@@ -27,16 +22,9 @@ import sys
 import time
 from pathlib import Path
 
-import torch
-
-from netadapt.app.export import checkpoint_model
 from netadapt.app.trajectory import trajectory_margins
 from netadapt.io import write_json_atomic
 from netadapt.latency.fingerprint import device_fingerprint
-from netadapt.latency.quiet import wait_until_quiet
-from netadapt.oracles.latency import LatencyOracle
-from netadapt.pruning.uniform import uniformly_pruned
-from netadapt.runs.config import load_config
 from netadapt.runs.rundir import read_rows
 
 
@@ -77,39 +65,6 @@ def read_run(out: Path, seconds: float | None) -> dict:
     return row
 
 
-def time_pairs(config: str, rows: list[dict], sittings: int, repeats: int = 200, rounds: int = 10) -> list[dict]:
-    """Per run with a uniform counterpart: its reference, final and uniform networks timed interleaved (all runs'
-    networks in one set) in `sittings` sittings; the per-sitting milliseconds and the medians of the ratios."""
-    cfg = load_config(config)
-    reference, size = checkpoint_model(cfg.model.checkpoint)
-    example = torch.zeros(1, 3, *size)
-    paired = [r for r in rows if "ship" in r]
-    models = [reference.eval()]
-    for r in paired:
-        final, _ = checkpoint_model(Path(r["run"]) / "final.pt")
-        uniform = uniformly_pruned(reference, example, r["ship"]["uniform_scale"], cfg.netadapt.granularity,
-                                   cfg.netadapt.min_channels)
-        models += [final.eval(), uniform.eval()]
-    timer = LatencyOracle(size, backend=cfg.resource.backend, device="cpu", threads=cfg.resource.threads,
-                          warmup=20, repeats=repeats, rounds=rounds)
-    measured = []
-    for sitting in range(sittings):
-        waited = wait_until_quiet(max_wait=300)
-        measured.append([t.median_ms for t in timer.measure_many(models)])
-        print(f"sitting {sitting + 1}/{sittings} (waited {waited:.0f} s): reference {measured[-1][0]:.2f} ms",
-              flush=True)
-    out = []
-    for i, r in enumerate(paired):
-        final = [m[1 + 2 * i] for m in measured]
-        uniform = [m[2 + 2 * i] for m in measured]
-        out.append({"run": r["run"], "reference_ms": [m[0] for m in measured], "final_ms": final,
-                    "uniform_ms": uniform,
-                    "speedup": statistics.median(m[0] / f for m, f in zip(measured, final)),
-                    "uniform_speedup": statistics.median(m[0] / u for m, u in zip(measured, uniform)),
-                    "final_over_uniform": statistics.median(f / u for f, u in zip(final, uniform))})
-    return out
-
-
 def _fmt(value: float | None, digits: int = 3) -> str:
     return "-" if value is None else f"{value:+.{digits}f}"
 
@@ -123,8 +78,6 @@ def main() -> None:
     parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                         help="an override every variant gets (repeatable)")
     parser.add_argument("--work", default="runs/quick-search", help="where the runs go")
-    parser.add_argument("--sittings", type=int, default=0,
-                        help="then time each run's reference, final and uniform networks in this many sittings")
     parser.add_argument("--out", help="write every run's figures as JSON here")
     args = parser.parse_args()
     variants = {}
@@ -141,11 +94,6 @@ def main() -> None:
                 write_json_atomic(args.out, {"config": args.config, "common": args.set, "variants": variants,
                                              "device": device_fingerprint("onnxruntime", "cpu", 2).describe(),
                                              "results": results})
-    timed = time_pairs(args.config, [r for rows in results.values() for r in rows], args.sittings) \
-        if args.sittings else []
-    if args.out and timed:
-        saved = json.loads(Path(args.out).read_text())
-        write_json_atomic(args.out, {**saved, "sittings": args.sittings, "timed": timed})
     print(f"\n{'variant':<16} {'seed':>4} {'secs':>6} {'iters':>5} {'worst':>7} {'mean':>7} {'test':>7} "
           f"{'speedup':>7}  ship")
     for name, rows in results.items():
@@ -155,11 +103,6 @@ def main() -> None:
             secs = f"{r['seconds']:.0f}" if r["seconds"] is not None else "-"
             print(f"{name:<16} {seed:>4} {secs:>6} {r['iterations']:>5} {_fmt(r['worst_margin']):>7} "
                   f"{_fmt(r['mean_margin']):>7} {r['test']:>7.4f} {r['speedup']:>6.2f}x  {said}")
-    if timed:
-        print(f"\nover {args.sittings} sittings (medians): speedup of the final network, of the uniform one, and the "
-              f"final's latency over the uniform's")
-    for t in timed:
-        print(f"{t['run']:<40} {t['speedup']:6.2f}x {t['uniform_speedup']:6.2f}x {t['final_over_uniform']:7.3f}")
 
 
 if __name__ == "__main__":
