@@ -152,7 +152,8 @@ def _fake_build(calls: list):
         fp = table_cache.device_fingerprint(opts.backend, opts.device, opts.threads)
         calls.append(path)
         table = LatencyTable(meta(model=model_summary(cfg), fingerprint=fp.to_json(), build_seconds=12.5,
-                                  backend_version=fp.runtime_version, align=opts.align, input_size=(64, 64)),
+                                  backend_version=fp.runtime_version, align=opts.align, input_size=(64, 64),
+                                  measurement={"passes": opts.passes}),
                              [entry(pw(16, 16), 1.0)])
         csv_path, _ = table.write(path)
         return LatencyTable.read(csv_path), None
@@ -189,6 +190,18 @@ def test_auto_rebuilds_a_cached_table_of_another_model(tmp_path, monkeypatch):
     path = table_for_this_machine(cfg).path
     raw = json.loads(path.with_suffix(".json").read_text())
     raw["model"] = "another model"
+    path.with_suffix(".json").write_text(json.dumps(raw))
+    assert table_for_this_machine(cfg).origin == "built" and len(calls) == 2
+
+
+def test_auto_rebuilds_a_cached_table_timed_in_fewer_passes(tmp_path, monkeypatch):
+    monkeypatch.setenv("NETADAPT_CACHE", str(tmp_path / "cache"))
+    calls: list = []
+    monkeypatch.setattr(table_cache, "build_table", _fake_build(calls))
+    cfg = tiny_config(oracle="lut", table="auto")
+    path = table_for_this_machine(cfg).path
+    raw = json.loads(path.with_suffix(".json").read_text())
+    raw["measurement"] = {}  # built before signatures were timed in several passes
     path.with_suffix(".json").write_text(json.dumps(raw))
     assert table_for_this_machine(cfg).origin == "built" and len(calls) == 2
 

@@ -315,17 +315,21 @@ def test_table_without_signature_clock_reads_as_wall_time_and_kernel_round_trips
         LatencyTable.read(csv_path)
 
 
-def test_rebuild_does_not_reuse_entries_timed_on_another_clock_or_another_device(tmp_path):
+def test_rebuild_does_not_reuse_entries_timed_on_another_clock_another_device_or_in_fewer_passes(tmp_path):
     from netadapt.latency.build_lut import BuildOptions, _backend_version, _reusable
     from netadapt.latency.fingerprint import device_fingerprint
 
     cfg = tiny_config()
     here = device_fingerprint("onnxruntime", "cpu", 2)
     table_meta = meta(backend_version=_backend_version("onnxruntime"), signature_clock="wall",
-                      fingerprint=here.to_json(), align=BuildOptions().resolved().align)
+                      fingerprint=here.to_json(), align=BuildOptions().resolved().align,
+                      measurement={"passes": BuildOptions().passes})
     LatencyTable(table_meta, [entry(dw(16), 1.0)]).write(tmp_path / "t.csv")
     assert _reusable(tmp_path / "t.csv", BuildOptions(signature_clock="wall"), tuple(cfg.input_size))
     assert _reusable(tmp_path / "t.csv", BuildOptions(signature_clock="kernel"), tuple(cfg.input_size)) == {}
+    one_pass = dataclasses.replace(table_meta, measurement={})  # a table built before passes: one pass each
+    LatencyTable(one_pass, [entry(dw(16), 1.0)]).write(tmp_path / "t.csv")
+    assert _reusable(tmp_path / "t.csv", BuildOptions(signature_clock="wall"), tuple(cfg.input_size)) == {}
     other = dataclasses.replace(here, cpu_model="another CPU").to_json()  # measured on another machine
     LatencyTable(dataclasses.replace(table_meta, fingerprint=other), [entry(dw(16), 1.0)]).write(tmp_path / "t.csv")
     assert _reusable(tmp_path / "t.csv", BuildOptions(signature_clock="wall"), tuple(cfg.input_size)) == {}
@@ -492,3 +496,28 @@ def test_whole_networks_are_timed_in_steady_blocks(monkeypatch):
     samples = network_samples(cfg, [tuple(TINY_WIDTHS)] * 2, BuildOptions(), rounds=3, calls_per_round=5)
     assert asked == {"models": 2, "repeats": 3 * (5 + NETWORK_BLOCK_WARMUP), "rounds": 3}
     assert samples[0] == [[float(k) for k in range(NETWORK_BLOCK_WARMUP, NETWORK_BLOCK_WARMUP + 5)]] * 3
+
+
+def test_a_signature_slowed_in_one_pass_keeps_the_time_of_its_quiet_pass(monkeypatch):
+    from netadapt.latency import build_lut
+    from netadapt.latency.build_lut import BuildOptions, _timing_entries
+    from netadapt.latency.runtimes.ort_timer import Timing
+
+    sigs = [dw(c) for c in (16, 24, 32, 40)]
+    asked: list[tuple[list[int], int]] = []
+
+    class Runtime:  # the first pass runs in a slow spell of the host: every call twice as long
+        clocks = ("wall", "kernel")
+
+        def time_signatures(self, part, threads, device, warmup, repeats, rounds, clock):
+            asked.append(([s.in_channels for s in part], repeats))
+            slow = 2.0 if len(asked) <= 2 else 1.0
+            return [Timing(slow * s.in_channels / 100, 0.0, 9.0, repeats) for s in part]
+
+    monkeypatch.setattr(build_lut, "get_runtime", lambda name: Runtime())
+    entries = _timing_entries(sigs, BuildOptions(repeats=60, passes=3), chunk=2)
+    assert [e.median_ms for e in entries] == pytest.approx([0.16, 0.24, 0.32, 0.40])
+    assert [e.repeats for e in entries] == [60] * 4
+    assert len(asked) == 6 and {r for _, r in asked} == {20}  # 3 passes of 2 chunks, 60 calls split between them
+    assert asked[0][0] + asked[1][0] == [16, 24, 32, 40]  # the first pass in order, every pass all of them
+    assert all(sorted(asked[2 * p][0] + asked[2 * p + 1][0]) == [16, 24, 32, 40] for p in (1, 2))

@@ -61,6 +61,10 @@ class BuildOptions:
     warmup: int = DEFAULT_MEASUREMENT.warmup
     repeats: int = DEFAULT_MEASUREMENT.repeats
     rounds: int = 3
+    # Each signature's `repeats` calls are split over `passes` passes through all the signatures, each pass in
+    # another order, and the least of its pass medians kept: a slow spell of a shared host (seconds to minutes)
+    # lengthens whatever it overlaps, never shortens it, and seldom overlaps one signature in every pass.
+    passes: int = 3
     calibration_networks: int = 24
     calibration_rounds: int = 6
     seed: int = 1234
@@ -206,16 +210,26 @@ def enumerate_signatures(template: WidthsTemplate, widths: tuple[int, ...], gran
 # ---- measuring ----------------------------------------------------------------------------------------------
 def _timing_entries(sigs: list[LayerSignature], opts: BuildOptions, chunk: int = 24,
                     progress: Callable[[str], None] | None = None) -> list[TableEntry]:
+    """Each signature timed in `opts.passes` passes (the first in order, the others shuffled), `repeats` calls
+    split between them; its entry is the pass with the least median."""
     runtime = get_runtime(opts.backend)
-    entries = []
-    for start in range(0, len(sigs), chunk):
-        part = sigs[start:start + chunk]
-        timings = runtime.time_signatures(part, opts.threads, opts.device, opts.warmup, opts.repeats, opts.rounds,
-                                          signature_clock(opts))
-        entries += [TableEntry(s, t.median_ms, t.p10_ms, t.p90_ms, t.repeats) for s, t in zip(part, timings)]
-        if progress is not None:
-            progress(f"signatures {min(start + chunk, len(sigs))}/{len(sigs)}")
-    return entries
+    passes = max(1, min(opts.passes, opts.repeats))
+    per_pass = -(-opts.repeats // passes)
+    rng = np.random.default_rng(opts.seed)
+    best: dict[int, TableEntry] = {}
+    for p in range(passes):
+        order = list(range(len(sigs))) if p == 0 else [int(i) for i in rng.permutation(len(sigs))]
+        for start in range(0, len(order), chunk):
+            part = order[start:start + chunk]
+            timings = runtime.time_signatures([sigs[i] for i in part], opts.threads, opts.device, opts.warmup,
+                                              per_pass, opts.rounds, signature_clock(opts))
+            for i, t in zip(part, timings):
+                if i not in best or t.median_ms < best[i].median_ms:
+                    best[i] = TableEntry(sigs[i], t.median_ms, t.p10_ms, t.p90_ms, per_pass * passes)
+            if progress is not None:
+                where = f" (pass {p + 1}/{passes})" if passes > 1 else ""
+                progress(f"signatures {min(start + chunk, len(order))}/{len(order)}{where}")
+    return [best[i] for i in range(len(sigs))]
 
 
 def signature_clock(opts: BuildOptions) -> str:
@@ -349,15 +363,16 @@ def _meta(setup: ModelSetup, opts: BuildOptions, method: str, how: str, space: S
                   date=time.strftime("%Y-%m-%dT%H:%M:%S%z"),
                   machine=here.describe(), fingerprint=here.to_json(), model=model_summary(setup, space),
                   measurement={"warmup": opts.warmup, "repeats": opts.repeats, "rounds": opts.rounds,
-                               "grid_points": opts.grid_points,
+                               "passes": opts.passes, "grid_points": opts.grid_points,
                                "signature_sessions": _SESSIONS[signature_clock(opts)]},
                   signature_clock=signature_clock(opts))
     values.update(extra)
     return TableMeta(**values)
 
 
-_HOW_MEASURED = ("each signature timed alone as a one-kernel model (batch 1, interleaved rounds, median of "
-                 "{repeats} calls after {warmup} warm-up calls; {clock}); whole-network latency = calibration "
+_HOW_MEASURED = ("each signature timed alone as a one-kernel model (batch 1, interleaved rounds; the least of "
+                 "{passes} pass medians, the passes through all signatures in different orders, {repeats} calls "
+                 "in all after {warmup} warm-up calls each pass; {clock}); whole-network latency = calibration "
                  "applied to the per-kind sums and the reorder load, fitted on {networks} whole networks measured "
                  "end to end ({protocol})")
 _BUILD_PROTOCOL = "round-robin, {rounds} rounds of {block_warmup} untimed and {calls} timed calls each"
@@ -382,7 +397,8 @@ def _reusable(path: Path, opts: BuildOptions, input_size: tuple[int, int]
             and m.threads == opts.threads and tuple(m.input_size) == tuple(input_size)
             and m.backend_version == _backend_version(opts.backend)
             and m.signature_clock == signature_clock(opts)
-            and m.measurement.get("signature_sessions", "interleaved") == _SESSIONS[signature_clock(opts)])
+            and m.measurement.get("signature_sessions", "interleaved") == _SESSIONS[signature_clock(opts)]
+            and m.measurement.get("passes", 1) == opts.passes)
     return dict(old.entries) if same else {}
 
 
@@ -408,8 +424,8 @@ def build_table(setup: ModelSetup, opts: BuildOptions, out: str | Path | None = 
     # round-robin over all of them: a load drift touches every network alike
     samples = network_samples(setup, networks, opts, opts.calibration_rounds, space=space)
     measured = [float(np.median([v for block in s for v in block])) for s in samples]
-    how = _HOW_MEASURED.format(repeats=opts.repeats, warmup=opts.warmup, networks=len(networks),
-                               clock=_CLOCK_WORDS[signature_clock(opts)],
+    how = _HOW_MEASURED.format(passes=opts.passes, repeats=opts.repeats, warmup=opts.warmup,
+                               networks=len(networks), clock=_CLOCK_WORDS[signature_clock(opts)],
                                protocol=_BUILD_PROTOCOL.format(rounds=opts.calibration_rounds,
                                                                block_warmup=NETWORK_BLOCK_WARMUP,
                                                                calls=NETWORK_CALLS_PER_ROUND))
@@ -542,8 +558,9 @@ def import_measurements(setup: ModelSetup, csv_path: str | Path, out: str | Path
             widths = tuple(int(v) for v in row["widths"].split())
             networks.append((template.signatures_for(widths), timing[0]))
     clock = header.get("signature_clock", "wall")  # bundles measured before the kernel clock timed wall time
+    opts = dataclasses.replace(opts, passes=1)  # a bundle's measure.py times each signature in one pass
     how = ("imported from a measuring bundle run on the device: " + _HOW_MEASURED.format(
-        repeats=header.get("repeats", "?"), warmup=header.get("warmup", "?"), networks=len(networks),
+        passes=1, repeats=header.get("repeats", "?"), warmup=header.get("warmup", "?"), networks=len(networks),
         clock=_CLOCK_WORDS.get(clock, clock), protocol="as the bundle's measure.py times them"))
     meta = _meta(setup, opts, "measured", how, space, backend_version=header["backend_version"],
                  machine=header.get("machine", ""), date=header.get("date", ""), signature_clock=clock)

@@ -81,7 +81,8 @@ def _cached(path: Path, opts: BuildOptions, setup: ModelSetup) -> LatencyTable |
     here = device_fingerprint(opts.backend, opts.device, opts.threads)
     meta = table.meta
     if (meta.fingerprint.get("key") != here.key or meta.model != model_summary(setup)
-            or tuple(meta.input_size) != tuple(setup.input_size) or meta.granularity != opts.granularity):
+            or tuple(meta.input_size) != tuple(setup.input_size) or meta.granularity != opts.granularity
+            or meta.measurement.get("passes", 1) != opts.passes):  # a table of fewer passes is built again
         return None
     return table
 
