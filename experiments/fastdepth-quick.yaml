@@ -36,7 +36,7 @@ netadapt:
   min_channels: 8
   initial_reduction: 0.08
   decay: 0.96
-  max_iterations: 20
+  max_iterations: 25
   max_cut: 0.33  # docs/studies/quick-levers.md: larger cuts fall below uniform scaling after 5 steps
   selection: accuracy
   top_k: 2
