@@ -51,7 +51,7 @@ def at_latency(points: list[tuple[float, float]], latency: float) -> tuple[float
     return m0 + (m1 - m0) * (latency - l0) / (l1 - l0), l0 <= latency <= l1
 
 
-def bracket(run: Path, sittings: int, step: float) -> dict:
+def bracket(run: Path, sittings: int, step: float, toward: str = "auto") -> dict:
     cfg = load_config(run / "config.yaml")
     summary = json.loads((run / "summary.json").read_text())
     if "ship" not in summary:
@@ -65,7 +65,8 @@ def bracket(run: Path, sittings: int, step: float) -> dict:
     timer = LatencyOracle(size, backend=cfg.resource.backend, device="cpu", threads=cfg.resource.threads,
                           warmup=20, repeats=200, rounds=10)
     first = timed(timer, [reference.eval(), final.eval(), uniform.eval()], 1)[0]
-    other = round(scale + step if first[2] < first[1] else scale - step, 4)  # the other side of the final
+    slower = first[2] < first[1] if toward == "auto" else toward == "slower"  # auto: the other side of the final
+    other = round(scale + step if slower else scale - step, 4)
     print(f"{run}: uniform x{scale:g} measured {first[2] / first[1]:.3f} of the final network; fine-tuning "
           f"uniform x{other:g} ({na.long_term.steps} long-term steps)", flush=True)
     device = resolve_device(cfg.device)
@@ -94,13 +95,16 @@ def main() -> None:
     parser.add_argument("runs", nargs="+", help="finished run directories with a uniform counterpart")
     parser.add_argument("--sittings", type=int, default=5)
     parser.add_argument("--step", type=float, default=0.04, help="the second uniform factor's distance")
+    parser.add_argument("--toward", choices=("auto", "slower", "faster"), default="auto",
+                        help="the second uniform network's side: auto, the side of the final network that one "
+                             "sitting finds; slower or faster, where the sittings of an earlier bracket found it")
     parser.add_argument("--out", help="write the figures as JSON here")
     args = parser.parse_args()
     fingerprint = device_fingerprint("onnxruntime", "cpu", 2)
     print(f"device: {fingerprint.describe()}")
     rows = []
     for run in args.runs:
-        rows.append(bracket(Path(run), args.sittings, args.step))
+        rows.append(bracket(Path(run), args.sittings, args.step, args.toward))
         if args.out:
             write_json_atomic(args.out, {"device": fingerprint.to_json(), "sittings": args.sittings,
                                          "step": args.step, "runs": rows})
