@@ -182,26 +182,16 @@ def test_auto_builds_once_per_device_reuses_the_cache_and_rebuilds_for_a_new_run
     assert rebuilt.origin == "built" and len(calls) == 2 and rebuilt.path.parent.name == newer.key
 
 
-def test_auto_rebuilds_a_cached_table_of_another_model(tmp_path, monkeypatch):
+@pytest.mark.parametrize("key, value", [("model", "another model"),
+                                        ("measurement", {})])  # built before signatures were timed in passes
+def test_auto_rebuilds_a_cached_table_of_another_model_or_timed_in_fewer_passes(tmp_path, monkeypatch, key, value):
     monkeypatch.setenv("NETADAPT_CACHE", str(tmp_path / "cache"))
     calls: list = []
     monkeypatch.setattr(table_cache, "build_table", _fake_build(calls))
     cfg = tiny_config(oracle="lut", table="auto")
     path = table_for_this_machine(cfg).path
     raw = json.loads(path.with_suffix(".json").read_text())
-    raw["model"] = "another model"
-    path.with_suffix(".json").write_text(json.dumps(raw))
-    assert table_for_this_machine(cfg).origin == "built" and len(calls) == 2
-
-
-def test_auto_rebuilds_a_cached_table_timed_in_fewer_passes(tmp_path, monkeypatch):
-    monkeypatch.setenv("NETADAPT_CACHE", str(tmp_path / "cache"))
-    calls: list = []
-    monkeypatch.setattr(table_cache, "build_table", _fake_build(calls))
-    cfg = tiny_config(oracle="lut", table="auto")
-    path = table_for_this_machine(cfg).path
-    raw = json.loads(path.with_suffix(".json").read_text())
-    raw["measurement"] = {}  # built before signatures were timed in several passes
+    raw[key] = value
     path.with_suffix(".json").write_text(json.dumps(raw))
     assert table_for_this_machine(cfg).origin == "built" and len(calls) == 2
 
