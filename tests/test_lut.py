@@ -506,12 +506,12 @@ def test_a_signature_slowed_in_one_pass_keeps_the_time_of_its_quiet_pass(monkeyp
     sigs = [dw(c) for c in (16, 24, 32, 40)]
     asked: list[tuple[list[int], int]] = []
 
-    class Runtime:  # the first pass runs in a slow spell of the host: every call twice as long
+    class Runtime:  # the first and last passes run in slow spells of the host: every call twice as long
         clocks = ("wall", "kernel")
 
         def time_signatures(self, part, threads, device, warmup, repeats, rounds, clock):
             asked.append(([s.in_channels for s in part], repeats))
-            slow = 2.0 if len(asked) <= 2 else 1.0
+            slow = 1.0 if len(asked) in (3, 4) else 2.0  # only the second pass (chunks 3 and 4) is quiet
             return [Timing(slow * s.in_channels / 100, 0.0, 9.0, repeats) for s in part]
 
     monkeypatch.setattr(build_lut, "get_runtime", lambda name: Runtime())

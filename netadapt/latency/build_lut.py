@@ -70,6 +70,10 @@ class BuildOptions:
     seed: int = 1234
     signature_clock: str = "kernel"  # ONNX Runtime: profiler kernel time; torch always times wall clock
 
+    def __post_init__(self):
+        if self.passes < 1:
+            raise ConfigError(f"build options: passes {self.passes}: each signature needs at least one pass")
+
     @classmethod
     def from_config(cls, setup: TableSetup, **overrides: Any) -> "BuildOptions":
         """The options `setup`'s `resource:` timing keys and `netadapt.granularity` give, with `overrides` (those
@@ -213,7 +217,7 @@ def _timing_entries(sigs: list[LayerSignature], opts: BuildOptions, chunk: int =
     """Each signature timed in `opts.passes` passes (the first in order, the others shuffled), `repeats` calls
     split between them; its entry is the pass with the least median."""
     runtime = get_runtime(opts.backend)
-    passes = max(1, min(opts.passes, opts.repeats))
+    passes = opts.passes  # what the table's metadata records
     per_pass = -(-opts.repeats // passes)
     rng = np.random.default_rng(opts.seed)
     best: dict[int, TableEntry] = {}
@@ -560,7 +564,8 @@ def import_measurements(setup: ModelSetup, csv_path: str | Path, out: str | Path
     clock = header.get("signature_clock", "wall")  # bundles measured before the kernel clock timed wall time
     opts = dataclasses.replace(opts, passes=1)  # a bundle's measure.py times each signature in one pass
     how = ("imported from a measuring bundle run on the device: " + _HOW_MEASURED.format(
-        passes=1, repeats=header.get("repeats", "?"), warmup=header.get("warmup", "?"), networks=len(networks),
+        passes=opts.passes, repeats=header.get("repeats", "?"), warmup=header.get("warmup", "?"),
+        networks=len(networks),
         clock=_CLOCK_WORDS.get(clock, clock), protocol="as the bundle's measure.py times them"))
     meta = _meta(setup, opts, "measured", how, space, backend_version=header["backend_version"],
                  machine=header.get("machine", ""), date=header.get("date", ""), signature_clock=clock)
