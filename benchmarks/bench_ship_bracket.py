@@ -3,14 +3,16 @@
     python benchmarks/bench_ship_bracket.py runs/quick-search/cap33it15-s0 runs/quick-search/cap33it15-s1 \
         --sittings 5 --out benchmarks/results/ship_bracket.json
 
-A run with `netadapt.compare_uniform` gives one uniform network its final network's long-term fine-tune, matched to
-the final's latency in one sitting; on a shared machine the end-of-run sitting can put the pair several percent
-apart. Per run this bench times the reference, the final network and the uniform counterpart (rebuilt from the
-reference at the run's factor) in one sitting; gives a second uniform network, on the other side of the final's
-latency (`--step` off the factor), the same long-term fine-tune (recipe, steps, seed and teacher as the run's) and
-scores it on the test split; times all four in `--sittings` more sittings (interleaved, each after waiting for a
-quiet machine); and reads the uniform curve's test metric at the final network's median latency by linear
-interpolation between the two uniform networks (extrapolation, and said so, where the two do not bracket it).
+A run with `netadapt.compare_uniform` gives one uniform network as many fine-tune steps as its final network had (its
+path's short-term steps and its long-term ones, as one long-term fine-tune), matched to the final's latency in one
+sitting; on a shared machine the end-of-run sitting can put the pair several percent apart. Per run this bench times
+the reference, the final network and the uniform counterpart (rebuilt from the reference at the run's factor) in one
+sitting; gives a second uniform network, on the other side of the final's latency (`--step` off the factor), the
+same fine-tune (the run's long-term recipe, seed and teacher, for the final's steps in all) and scores it on the test
+split (the counterpart too, where the run gave it fewer steps: a run from before the steps were made equal); times
+all four in `--sittings` more sittings (interleaved, each after waiting for a quiet machine); and reads the uniform
+curve's test metric at the final network's median latency by linear interpolation between the two uniform networks
+(extrapolation, and said so, where the two do not bracket it).
 Prints per run NetAdapt's test metric, the uniform one at equal measured latency, the difference, and the
 final's measured speedup; then the mean difference over the runs.
 """
@@ -18,6 +20,7 @@ final's measured speedup; then the mean difference over the runs.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import statistics
 import time
@@ -32,6 +35,7 @@ from netadapt.latency.quiet import wait_until_quiet
 from netadapt.oracles.latency import LatencyOracle
 from netadapt.plugins.tasks import create_task
 from netadapt.pruning.finetune import finetune, resolve_device
+from netadapt.pruning.ship import FineTuneSteps
 from netadapt.pruning.uniform import uniformly_pruned
 from netadapt.runs.config import load_config
 
@@ -67,21 +71,34 @@ def bracket(run: Path, sittings: int, step: float, toward: str = "auto") -> dict
     first = timed(timer, [reference.eval(), final.eval(), uniform.eval()], 1)[0]
     slower = first[2] < first[1] if toward == "auto" else toward == "slower"  # auto: the other side of the final
     other = round(scale + step if slower else scale - step, 4)
+    steps = FineTuneSteps.of(na, summary["iterations"])
+    recipe = dataclasses.replace(na.long_term, steps=steps.total)
     print(f"{run}: uniform x{scale:g} measured {first[2] / first[1]:.3f} of the final network; fine-tuning "
-          f"uniform x{other:g} ({na.long_term.steps} long-term steps)", flush=True)
+          f"uniform x{other:g} ({steps.total} steps: the final's {steps.path} short-term and {steps.long_term} "
+          f"long-term)", flush=True)
     device = resolve_device(cfg.device)
     task = create_task(cfg)
-    second = uniformly_pruned(reference, example, other, na.granularity, na.min_channels, exclude=na.exclude)
     started = time.perf_counter()
-    finetune(second, task, na.long_term, device=device, seed=cfg.seed + 1, workers=cfg.data.workers,
-             progress=True, teacher=reference.to(device), desc=f"uniform x{other:g}")
-    second_test = task.evaluate(second, "test", device=device)[metric]
+
+    def fine_tuned(model, desc):
+        finetune(model, task, recipe, device=device, seed=cfg.seed + 1, workers=cfg.data.workers,
+                 progress=True, teacher=reference.to(device), desc=desc)
+        return task.evaluate(model, "test", device=device)[metric]
+
+    second = uniformly_pruned(reference, example, other, na.granularity, na.min_channels, exclude=na.exclude)
+    second_test = fine_tuned(second, f"uniform x{other:g}")
+    uniform_test = summary["ship"]["uniform"]["test"]
+    if summary["ship"].get("steps", {}).get("uniform") != steps.total:  # the run gave its counterpart fewer
+        print(f"{run}: the run's uniform x{scale:g} had {na.long_term.steps} steps; fine-tuning it again for "
+              f"{steps.total}", flush=True)
+        uniform_test = fine_tuned(uniform, f"uniform x{scale:g}")
+        uniform = uniform.cpu().eval()
     trained = time.perf_counter() - started
     ms = timed(timer, [reference.cpu().eval(), final, uniform, second.cpu().eval()], sittings)
     med = [statistics.median(m[i] for m in ms) for i in range(4)]
-    netadapt_test, uniform_test = summary["test_after"][metric], summary["ship"]["uniform"]["test"]
+    netadapt_test = summary["test_after"][metric]
     at_equal, bracketed = at_latency([(med[2], uniform_test), (med[3], second_test)], med[1])
-    return {"run": str(run), "metric": metric, "netadapt_test": netadapt_test,
+    return {"run": str(run), "metric": metric, "netadapt_test": netadapt_test, "steps": steps.to_json(),
             "uniform": [{"scale": scale, "test": uniform_test}, {"scale": other, "test": second_test}],
             "ms": ms, "median_ms": {"reference": med[0], "final": med[1], "uniform": med[2], "second": med[3]},
             "speedup": statistics.median(m[0] / m[1] for m in ms),

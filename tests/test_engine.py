@@ -516,11 +516,27 @@ def test_max_cut_caps_what_one_iteration_takes_from_a_group(tmp_path):
         tmp_path / "again").widths
 
 
-def test_compare_uniform_gives_the_uniform_network_the_same_fine_tune_and_says_which_to_ship(tmp_path):
+def test_compare_uniform_gives_the_uniform_network_the_same_fine_tune_and_says_which_to_ship(tmp_path, monkeypatch):
     from netadapt.app.run import format_summary
+    from netadapt.pruning import engine as engine_module
 
-    result = engine(toy_config(compare_uniform=True)).run(tmp_path / "run")
+    recipes = []
+    real = engine_module.finetune
+
+    def recording(model, task, recipe, **kw):
+        recipes.append((kw.get("desc"), recipe))
+        return real(model, task, recipe, **kw)
+
+    monkeypatch.setattr(engine_module, "finetune", recording)
+    cfg = toy_config(compare_uniform=True)
+    result = engine(cfg).run(tmp_path / "run")
+    # as many steps as the final network had: 2 short-term per kept iteration, then its 2 long-term
+    total = 2 * result.summary["iterations"] + 2
+    assert result.summary["iterations"] >= 1
+    assert [r for desc, r in recipes if desc == "uniform"] == [
+        dataclasses.replace(cfg.netadapt.long_term, steps=total)]
     ship = json.loads((tmp_path / "run" / "summary.json").read_text())["ship"]
+    assert ship["steps"] == {"netadapt_path": total - 2, "netadapt_long_term": 2, "uniform": total}
     assert ship == result.summary["ship"]
     na, uniform = ship["netadapt"], ship["uniform"]
     assert na["test"] == result.summary["test_after"]["score"]

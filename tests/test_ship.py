@@ -3,7 +3,7 @@
 import pytest
 from torch import nn
 
-from netadapt.pruning.ship import EQUAL_LATENCY, UniformCounterpart, measured_match, ship_verdict
+from netadapt.pruning.ship import EQUAL_LATENCY, FineTuneSteps, UniformCounterpart, measured_match, ship_verdict
 
 
 def _net(scale: float) -> nn.Module:
@@ -39,18 +39,33 @@ def test_measured_match_keeps_the_nearest_network_when_the_grid_cannot_reach_the
 
 def test_the_verdict_says_when_the_two_networks_were_not_at_equal_measured_latency():
     verdict = ship_verdict("delta1", True, {"test": 0.7841, "latency_ms": 12.24},
-                           {"test": 0.7649, "latency_ms": 10.68, "scale": 0.6874})
+                           {"test": 0.7649, "latency_ms": 10.68, "scale": 0.6874}, FineTuneSteps(95, 200))
     assert verdict["better"] == "netadapt" and not verdict["equal_latency"]
     assert verdict["by"] == pytest.approx(0.0192)
     assert verdict["sentence"] == (
         "ship NetAdapt's network: test delta1 0.7841 (NetAdapt, 12.24 ms) against 0.7649 (uniform x0.6874, 10.68 ms) "
-        "after the same long-term fine-tune, 0.0192 in NetAdapt's favour but NetAdapt's network measured 15% slower, "
-        "so this is not an equal-latency comparison")
+        "after the same 295 fine-tune steps (95 short-term along NetAdapt's path and 200 long-term; 295 long-term for "
+        "uniform), 0.0192 in NetAdapt's favour but NetAdapt's network measured 15% slower, so this is not an "
+        "equal-latency comparison")
+    assert verdict["steps"] == {"netadapt_path": 95, "netadapt_long_term": 200, "uniform": 295}
 
 
 def test_the_verdict_at_equal_latency_names_the_uniform_network_when_it_wins():
     verdict = ship_verdict("rmse", False, {"test": 0.60, "latency_ms": 10.0},
-                           {"test": 0.55, "latency_ms": 10.2, "scale": 0.7})
+                           {"test": 0.55, "latency_ms": 10.2, "scale": 0.7}, FineTuneSteps(0, 50))
     assert verdict["better"] == "uniform" and verdict["equal_latency"]
     assert verdict["sentence"].startswith("ship uniform x0.7's network")
     assert verdict["sentence"].endswith("0.0500 in uniform x0.7's favour at equal measured latency (within 3%)")
+
+
+def test_the_final_networks_steps_are_its_kept_iterations_short_term_or_refining_steps_and_its_long_term_ones():
+    from netadapt.runs.config import config_from_dict
+
+    def na(**settings):
+        return config_from_dict({"netadapt": {"short_term": {"steps": 5}, "long_term": {"steps": 200},
+                                              **settings}}).netadapt
+
+    assert FineTuneSteps.of(na(), 19) == FineTuneSteps(95, 200)
+    assert FineTuneSteps.of(na(), 19).total == 295
+    assert FineTuneSteps.of(na(), 0).total == 200
+    assert FineTuneSteps.of(na(refine={"top": 2, "steps": 40}), 3) == FineTuneSteps(120, 200)  # refined from the parent

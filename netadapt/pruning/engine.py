@@ -72,7 +72,7 @@ from netadapt.pruning.restore import (
 )
 from netadapt.pruning.schedule import ReductionSchedule
 from netadapt.pruning.screening import recoveries, reestimate_batchnorm, screen, to_fine_tune
-from netadapt.pruning.ship import ship_verdict
+from netadapt.pruning.ship import FineTuneSteps, ship_verdict
 from netadapt.pruning.uniform_baselines import fine_tuned_counterpart, uniform_baseline
 from netadapt.runs.checkpoint import read_checkpoint
 from netadapt.runs.config import RunConfig, dump_config
@@ -297,11 +297,13 @@ class NetAdapt:
         baseline = uniform_baseline(rd.file("baseline.csv"), reference, example, self.cfg, self.task, self.device,
                                     finetune, initial, self._resource, checker)
         uniform = None
+        steps = FineTuneSteps.of(self.na, len(prune_history))
         timer = create_oracle(self.cfg, "latency")  # the end-of-run timing: this machine, the configured runtime
         if self.na.compare_uniform:  # priced as the final network is, or by an absolute price on a measured oracle
             price = self._search.price(current) if self._search is not None else self._resource
             uniform = fine_tuned_counterpart(reference, current, example, self.cfg, self.task, self.device, finetune,
-                                             price, self.progress, self._log, self._latency_ratio(timer, current))
+                                             price, steps, self.progress, self._log,
+                                             self._latency_ratio(timer, current))
         latency = measured_latency(timer, reference, current, *([uniform[0]] if uniform else []))
         summary = {
             "oracle": self.oracle.name, "unit": self.oracle.unit, "target": oracle_target(self.oracle),
@@ -317,7 +319,7 @@ class NetAdapt:
         if uniform is not None:
             summary["ship"] = ship_verdict(metric, self.higher_is_better,
                                            {"test": final_test[metric], "latency_ms": latency[1]},
-                                           {**uniform[1], "latency_ms": latency[2]})
+                                           {**uniform[1], "latency_ms": latency[2]}, steps)
             self._log(summary["ship"]["sentence"])
         deployed = deployed_test(rd, self.task, self.cfg.resource, final_test)
         summary.update(summary_extras(self.oracle, reference, current, deployed, budget_check))

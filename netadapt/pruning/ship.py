@@ -7,12 +7,16 @@ run at different speeds). It gives the uniform network the final network's long-
 seed and teacher), scores both on the test split and times both end to end beside the reference in one interleaved
 sitting. `ship_verdict` says which is better on the task's metric, by how much, and whether the two were at equal
 measured latency; `final.pt` stays NetAdapt's.
+
+Equal training is equal fine-tune steps in all (`FineTuneSteps`): the final network carries the short-term fine-tune
+of every iteration it kept (each kept proposal's weights are the next iteration's start) before its long-term one,
+so the uniform network's long-term fine-tune is that many steps longer.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Callable
+from typing import Any, Callable
 
 import torch
 from torch import nn
@@ -20,11 +24,35 @@ from torch import nn
 from netadapt.pruning.baselines import largest_fitting
 from netadapt.pruning.uniform import uniformly_pruned
 
-__all__ = ["UniformCounterpart", "uniform_counterpart", "measured_match", "ship_verdict", "EQUAL_LATENCY"]
+__all__ = ["UniformCounterpart", "FineTuneSteps", "uniform_counterpart", "measured_match", "ship_verdict",
+           "EQUAL_LATENCY"]
 
 # Two networks whose measured latencies differ by at most this share are at equal latency for the verdict: about
 # the spread of one interleaved comparison on a shared 2-core machine.
 EQUAL_LATENCY = 0.03
+
+
+@dataclass(frozen=True)
+class FineTuneSteps:
+    """The fine-tune steps NetAdapt's final network had: `path`, the short-term (or refining) steps of the
+    iterations it kept, and `long_term`; the uniform network gets their sum as one long-term fine-tune."""
+
+    path: int
+    long_term: int
+
+    @classmethod
+    def of(cls, na: Any, iterations: int) -> "FineTuneSteps":
+        """A run of `iterations` kept iterations under `netadapt:` settings `na`: each kept proposal had the
+        short-term fine-tune, or with `refine.top` the refining one (`refine.steps` in all, from the parent)."""
+        per_iteration = na.refine.steps if na.refine.top else na.short_term.steps
+        return cls(iterations * per_iteration, na.long_term.steps)
+
+    @property
+    def total(self) -> int:
+        return self.path + self.long_term
+
+    def to_json(self) -> dict:
+        return {"netadapt_path": self.path, "netadapt_long_term": self.long_term, "uniform": self.total}
 
 
 @dataclass(frozen=True)
@@ -69,10 +97,11 @@ def measured_match(build: Callable[[float], nn.Module], ratio: Callable[[nn.Modu
     return best
 
 
-def ship_verdict(metric: str, higher_is_better: bool, netadapt: dict, uniform: dict) -> dict:
-    """{netadapt, uniform, better, by, equal_latency, sentence}: `netadapt` and `uniform` each hold `test` (the
-    metric) and `latency_ms` (measured in the same sitting); `by` is the metric's difference in the better one's
-    favour; `equal_latency` whether their latencies are within EQUAL_LATENCY of each other."""
+def ship_verdict(metric: str, higher_is_better: bool, netadapt: dict, uniform: dict, steps: FineTuneSteps) -> dict:
+    """{netadapt, uniform, better, by, equal_latency, steps, sentence}: `netadapt` and `uniform` each hold `test`
+    (the metric) and `latency_ms` (measured in the same sitting); `by` is the metric's difference in the better one's
+    favour; `equal_latency` whether their latencies are within EQUAL_LATENCY of each other; `steps` the fine-tune
+    steps each had."""
     gain = netadapt["test"] - uniform["test"]
     if not higher_is_better:
         gain = -gain
@@ -87,6 +116,8 @@ def ship_verdict(metric: str, higher_is_better: bool, netadapt: dict, uniform: d
                  f"this is not an equal-latency comparison")
     sentence = (f"ship {name}'s network: test {metric} {netadapt['test']:.4f} (NetAdapt, {netadapt['latency_ms']:.2f}"
                 f" ms) against {uniform['test']:.4f} (uniform x{uniform['scale']:g}, {uniform['latency_ms']:.2f} ms)"
-                f" after the same long-term fine-tune, {abs(gain):.4f} in {name}'s favour {speed}")
+                f" after the same {steps.total} fine-tune steps ({steps.path} short-term along NetAdapt's path and "
+                f"{steps.long_term} long-term; {steps.total} long-term for uniform), {abs(gain):.4f} in {name}'s "
+                f"favour {speed}")
     return {"metric": metric, "netadapt": netadapt, "uniform": uniform, "better": better, "by": abs(gain),
-            "equal_latency": equal, "sentence": sentence}
+            "equal_latency": equal, "steps": steps.to_json(), "sentence": sentence}

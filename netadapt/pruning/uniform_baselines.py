@@ -1,10 +1,12 @@
 """The uniform networks a finished run is compared with: `netadapt.uniform_baseline`, each scale given one
 short-term fine-tune and scored on val (baseline.csv, the trajectory's uniform curve), and `netadapt.compare_uniform`,
-the uniform network at the final network's price given the final's long-term fine-tune (netadapt.pruning.ship)."""
+the uniform network at the final network's price given as many fine-tune steps as the final had
+(netadapt.pruning.ship)."""
 
 from __future__ import annotations
 
 import copy
+import dataclasses
 from pathlib import Path
 from typing import Any, Callable
 
@@ -13,7 +15,7 @@ from torch import nn
 
 from netadapt.latency.paired import PairedSampler
 from netadapt.pruning.proposal import proposal_seed
-from netadapt.pruning.ship import measured_match, uniform_counterpart
+from netadapt.pruning.ship import FineTuneSteps, measured_match, uniform_counterpart
 from netadapt.pruning.uniform import uniformly_pruned
 from netadapt.runs.config import RunConfig
 from netadapt.runs.rundir import read_rows, write_rows
@@ -52,12 +54,13 @@ def uniform_baseline(path: Path, reference: nn.Module, example: torch.Tensor, cf
 
 def fine_tuned_counterpart(reference: nn.Module, current: nn.Module, example: torch.Tensor, cfg: RunConfig,
                            task: Any, device: torch.device, train: Callable[..., Any],
-                           price: Callable[[nn.Module], float], progress: bool,
+                           price: Callable[[nn.Module], float], steps: FineTuneSteps, progress: bool,
                            log: Callable[[str], None],
                            ratio: Callable[[nn.Module], float] | None = None) -> tuple[nn.Module, dict]:
-    """The uniform network at `current`'s `price`, given the final's long-term fine-tune, with its test
-    metrics. `ratio` (where the price is this machine's latency): a network's measured latency over `current`'s,
-    timed beside it; the factor is then moved until the two measure alike (netadapt.pruning.ship.measured_match)."""
+    """The uniform network at `current`'s `price`, given the final's long-term recipe for as many steps as the
+    final had in all (`steps.total`: its path's short-term steps and its long-term ones), with its test metrics.
+    `ratio` (where the price is this machine's latency): a network's measured latency over `current`'s, timed beside
+    it; the factor is then moved until the two measure alike (netadapt.pruning.ship.measured_match)."""
     na = cfg.netadapt
     counterpart = uniform_counterpart(reference, example, price, price(current), na.granularity, na.min_channels,
                                       na.exclude)
@@ -69,9 +72,9 @@ def fine_tuned_counterpart(reference: nn.Module, current: nn.Module, example: to
         matched = f"measured latency ({counterpart.resource:.3f} of it)"
     model = counterpart.model
     log(f"uniform x{counterpart.scale:g} at the final network's {matched}: long-term fine-tune "
-        f"({na.long_term.steps} steps)")
-    train(model, task, na.long_term, device=device, seed=cfg.seed + 1, workers=cfg.data.workers, progress=progress,
-          teacher=reference, desc="uniform")
+        f"({steps.total} steps: the final's {steps.path} short-term and {steps.long_term} long-term)")
+    train(model, task, dataclasses.replace(na.long_term, steps=steps.total), device=device, seed=cfg.seed + 1,
+          workers=cfg.data.workers, progress=progress, teacher=reference, desc="uniform")
     metrics = task.evaluate(model, "test", device=device)
     return model, {"scale": counterpart.scale, "resource": counterpart.resource, "test_metrics": metrics,
                    "test": metrics[task.metric]}
