@@ -11,8 +11,10 @@ sitting; gives a second uniform network, on the other side of the final's latenc
 same fine-tune (the run's long-term recipe, seed and teacher, for the final's steps in all) and scores it on the test
 split (the counterpart too, where the run gave it fewer steps: a run from before the steps were made equal); times
 all four in `--sittings` more sittings (interleaved, each after waiting for a quiet machine); and reads the uniform
-curve's test metric at the final network's median latency by linear interpolation between the two uniform networks
-(extrapolation, and said so, where the two do not bracket it).
+curve's test metric at the final network's latency by linear interpolation between the two uniform networks, each
+placed at its median latency ratio to the final network over the sittings (a ratio within one sitting; medians of
+each network's times taken separately mix sittings of different speeds), extrapolation, and said so, where the two
+do not bracket it.
 Prints per run NetAdapt's test metric, the uniform one at equal measured latency, the difference, and the
 final's measured speedup; then the mean difference over the runs.
 """
@@ -95,21 +97,33 @@ def bracket(run: Path, sittings: int, step: float, toward: str = "auto") -> dict
         uniform = uniform.cpu().eval()
     trained = time.perf_counter() - started
     ms = timed(timer, [reference.cpu().eval(), final, uniform, second.cpu().eval()], sittings)
+    row = {"run": str(run), "metric": metric, "netadapt_test": summary["test_after"][metric], "steps": steps.to_json(),
+           "uniform": [{"scale": scale, "test": uniform_test}, {"scale": other, "test": second_test}], "ms": ms,
+           "fine_tune_seconds": round(trained, 1)}
+    return reading(row)
+
+
+def reading(row: dict) -> dict:
+    """`row` (a run's tests and its sittings' times: reference, final, uniform, second) with what they say: the
+    uniform curve's metric at the final network's latency, each uniform network placed at its median latency ratio
+    to the final one within a sitting."""
+    ms = row["ms"]
     med = [statistics.median(m[i] for m in ms) for i in range(4)]
-    netadapt_test = summary["test_after"][metric]
-    at_equal, bracketed = at_latency([(med[2], uniform_test), (med[3], second_test)], med[1])
-    return {"run": str(run), "metric": metric, "netadapt_test": netadapt_test, "steps": steps.to_json(),
-            "uniform": [{"scale": scale, "test": uniform_test}, {"scale": other, "test": second_test}],
-            "ms": ms, "median_ms": {"reference": med[0], "final": med[1], "uniform": med[2], "second": med[3]},
+    over_final = [statistics.median(m[i] / m[1] for m in ms) for i in (2, 3)]
+    (first, second) = row["uniform"]
+    at_equal, bracketed = at_latency([(over_final[0], first["test"]), (over_final[1], second["test"])], 1.0)
+    return {**row, "median_ms": {"reference": med[0], "final": med[1], "uniform": med[2], "second": med[3]},
             "speedup": statistics.median(m[0] / m[1] for m in ms),
             "final_over_uniform": statistics.median(m[1] / m[2] for m in ms),
+            "uniform_over_final": over_final[0], "second_over_final": over_final[1],
             "uniform_at_final_latency": at_equal, "bracketed": bracketed,
-            "netadapt_minus_uniform": netadapt_test - at_equal, "fine_tune_seconds": round(trained, 1)}
+            "netadapt_minus_uniform": row["netadapt_test"] - at_equal}
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("runs", nargs="+", help="finished run directories with a uniform counterpart")
+    parser.add_argument("runs", nargs="*", help="finished run directories with a uniform counterpart")
+    parser.add_argument("--reread", help="read an earlier output's tests and sittings again (no fine-tune, no timing)")
     parser.add_argument("--sittings", type=int, default=5)
     parser.add_argument("--step", type=float, default=0.04, help="the second uniform factor's distance")
     parser.add_argument("--toward", choices=("auto", "slower", "faster"), default="auto",
@@ -119,17 +133,25 @@ def main() -> None:
     args = parser.parse_args()
     fingerprint = device_fingerprint("onnxruntime", "cpu", 2)
     print(f"device: {fingerprint.describe()}")
-    rows = []
-    for run in args.runs:
-        rows.append(bracket(Path(run), args.sittings, args.step, args.toward))
+    if args.reread:
+        earlier = json.loads(Path(args.reread).read_text())
+        rows = [reading(r) for r in earlier["runs"]]
         if args.out:
-            write_json_atomic(args.out, {"device": fingerprint.to_json(), "sittings": args.sittings,
-                                         "step": args.step, "runs": rows})
-    print(f"\n{'run':<40} {'NetAdapt':>8} {'uniform':>8} {'diff':>7} {'speedup':>7} {'final/uniform':>13}")
+            write_json_atomic(args.out, {**earlier, "runs": rows, "reread": args.reread})
+    else:
+        if not args.runs:
+            parser.error("name finished run directories, or --reread an earlier output")
+        rows = []
+        for run in args.runs:
+            rows.append(bracket(Path(run), args.sittings, args.step, args.toward))
+            if args.out:
+                write_json_atomic(args.out, {"device": fingerprint.to_json(), "sittings": args.sittings,
+                                             "step": args.step, "runs": rows})
+    print(f"\n{'run':<40} {'NetAdapt':>8} {'uniform':>8} {'diff':>7} {'speedup':>7} {'uniform/final':>13}")
     for r in rows:
         note = "" if r["bracketed"] else "  (extrapolated)"
         print(f"{r['run'][-40:]:<40} {r['netadapt_test']:8.4f} {r['uniform_at_final_latency']:8.4f} "
-              f"{r['netadapt_minus_uniform'] * 100:+6.2f}p {r['speedup']:6.2f}x {r['final_over_uniform']:13.3f}{note}")
+              f"{r['netadapt_minus_uniform'] * 100:+6.2f}p {r['speedup']:6.2f}x {r['uniform_over_final']:13.3f}{note}")
     diffs = [r["netadapt_minus_uniform"] * 100 for r in rows]
     spread = f" (+- {statistics.stdev(diffs):.2f})" if len(diffs) > 1 else ""
     print(f"mean NetAdapt - uniform at equal measured latency: {statistics.fmean(diffs):+.2f} points{spread} "

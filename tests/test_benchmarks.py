@@ -83,3 +83,20 @@ def test_help_exits_zero_as_its_own_process(tmp_path):
         answers = pool.map(help_of, SCRIPTS + STUDIES)
         failed = [(str(s.relative_to(BENCHMARKS)), rc, out[-400:]) for s, rc, out in answers if rc != 0]
     assert not failed
+
+
+def test_the_ship_bracket_reads_each_uniform_network_at_its_latency_ratio_to_the_final_within_a_sitting():
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("bench_ship_bracket", BENCHMARKS / "bench_ship_bracket.py")
+    bench = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(bench)
+    # reference, final, uniform, second: in every sitting the uniform network runs 5% faster than the final and the
+    # second 5% slower, while whole sittings run at 6 to 12 ms
+    ms = [[20.0, 10.0, 9.5, 10.5], [12.0, 6.0, 5.7, 6.3], [24.0, 12.0, 11.4, 12.6]]
+    row = bench.reading({"netadapt_test": 0.80, "ms": ms,
+                         "uniform": [{"scale": 0.70, "test": 0.78}, {"scale": 0.74, "test": 0.79}]})
+    assert row["uniform_over_final"] == pytest.approx(0.95) and row["second_over_final"] == pytest.approx(1.05)
+    assert row["bracketed"] and row["uniform_at_final_latency"] == pytest.approx(0.785)
+    assert row["netadapt_minus_uniform"] == pytest.approx(0.015)
+    assert row["speedup"] == pytest.approx(2.0)
