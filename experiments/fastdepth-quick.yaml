@@ -1,7 +1,7 @@
 # FastDepth pruned with NetAdapt end to end in a few minutes on a 2-core CPU: the flagship's pipeline
 # (experiments/fastdepth.yaml) on fewer, larger steps. The shipped reference network, 224x224, the CPU
 # latency-table oracle, budget 55% of the initial latency in steps of 8% (decaying by 0.96), no iteration taking
-# more than a third of a group's channels (a step no group can make within that is halved), screening to the
+# more than a fifth of a group's channels (a step no group can make within that is halved), screening to the
 # best 2 proposals, 5-step distilled short-term fine-tunes, a 200-step long-term fine-tune; the end-to-end timing
 # of reference and result takes 200 interleaved calls each, as this shared machine is noisy.
 name: fastdepth-quick
@@ -36,8 +36,8 @@ netadapt:
   min_channels: 8
   initial_reduction: 0.08
   decay: 0.96
-  max_iterations: 25
-  max_cut: 0.33  # docs/studies/quick-levers.md: larger cuts fall below uniform scaling after 5 steps
+  max_iterations: 40  # the budget is met after about 32 (docs/studies/quick-levers.md)
+  max_cut: 0.2  # docs/studies/quick-levers.md: larger cuts fall below uniform scaling after 5 steps
   selection: accuracy
   top_k: 2
   bn_batches: 2
@@ -57,4 +57,4 @@ netadapt:
     warmup_steps: 20
     distill: 1.0
   uniform_baseline: [0.9, 0.8, 0.7, 0.65, 0.6]  # the trajectory's uniform curve, down past the budget
-  compare_uniform: true  # also fine-tune uniform scaling at the final's latency and say which to ship
+  compare_uniform: true  # uniform scaling at the final's latency, as many fine-tune steps in all: which to ship
