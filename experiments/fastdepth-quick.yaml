@@ -31,6 +31,7 @@ resource:
   threads: 2
   budget: 0.55
   repeats: 200
+  table_repeats: 60  # a table's calls per signature: as repeatable as 200, 30% sooner (docs/latency.md)
 netadapt:
   granularity: 8
   min_channels: 8

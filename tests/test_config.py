@@ -40,7 +40,7 @@ def test_experiments_load(repo_root):
                  "resource, task, pretrain, netadapt, executor)"),
     ("resource:\n  budgett: 0.5\n",
      "resource.budgett: unknown key (allowed under resource: oracle, table, backend, device, threads, budget, "
-     "warmup, repeats, confidence, min_rounds, max_rounds, round_calls, confirm, targets)"),
+     "warmup, repeats, table_repeats, confidence, min_rounds, max_rounds, round_calls, confirm, targets)"),
     ("seed: one\n", "seed: must be an integer, got 'one'"),
     ("model:\n  depthwise: 1\n", "model.depthwise: must be true or false, got 1"),
     ("input_size: [224]\n", "input_size: must be a list of 2 values (an integer, an integer), got 1 values"),

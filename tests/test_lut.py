@@ -521,3 +521,15 @@ def test_a_signature_slowed_in_one_pass_keeps_the_time_of_its_quiet_pass(monkeyp
     assert len(asked) == 6 and {r for _, r in asked} == {20}  # 3 passes of 2 chunks, 60 calls split between them
     assert asked[0][0] + asked[1][0] == [16, 24, 32, 40]  # the first pass in order, every pass all of them
     assert all(sorted(asked[2 * p][0] + asked[2 * p + 1][0]) == [16, 24, 32, 40] for p in (1, 2))
+
+
+def test_a_tables_calls_per_signature_are_resource_table_repeats_where_set_else_resource_repeats():
+    from netadapt.latency.build_lut import BuildOptions
+
+    plain = config_from_dict({"resource": {"repeats": 200}})
+    assert BuildOptions.from_config(plain).repeats == 200
+    own = config_from_dict({"resource": {"repeats": 200, "table_repeats": 60}})
+    assert own.resource.repeats == 200  # the end-to-end timing keeps its calls
+    assert BuildOptions.from_config(own).repeats == 60
+    with pytest.raises(ConfigError, match="table_repeats"):
+        config_from_dict({"resource": {"table_repeats": 0}})

@@ -77,10 +77,12 @@ class BuildOptions:
     @classmethod
     def from_config(cls, setup: TableSetup, **overrides: Any) -> "BuildOptions":
         """The options `setup`'s `resource:` timing keys and `netadapt.granularity` give, with `overrides` (those
-        not None) on top."""
+        not None) on top; a table's calls per signature are `resource.table_repeats` where it is set."""
         given = {k: v for k, v in overrides.items() if v is not None}
-        return cls.from_settings(MeasurementSettings.of(setup.resource),
-                                 **{"granularity": setup.netadapt.granularity, **given})
+        table_repeats = getattr(setup.resource, "table_repeats", None)
+        keys = {"granularity": setup.netadapt.granularity,
+                **({"repeats": table_repeats} if table_repeats is not None else {}), **given}
+        return cls.from_settings(MeasurementSettings.of(setup.resource), **keys)
 
     @classmethod
     def from_settings(cls, measurement: MeasurementSettings, **overrides: Any) -> "BuildOptions":

@@ -117,6 +117,8 @@ class ResourceConfig:
     budget: float | str = 0.5
     warmup: int = field(default=DEFAULT_MEASUREMENT.warmup, metadata={"min": 0})
     repeats: int = field(default=DEFAULT_MEASUREMENT.repeats, metadata={"min": 1})
+    # A table's timed calls per signature (build-lut, table: auto); null: `repeats`.
+    table_repeats: int | None = field(default=None, metadata={"min": 1})
     confidence: float = 0.9
     min_rounds: int = field(default=5, metadata={"min": 2})
     max_rounds: int = field(default=12, metadata={"min": 2})
