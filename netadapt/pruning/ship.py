@@ -1,12 +1,12 @@
 """Which network to ship: NetAdapt's final network against uniform width scaling at its latency, at equal training.
 
-With `netadapt.compare_uniform: true` a run also cuts the reference uniformly (every group by one factor, the largest
-whose resource fits the final network's), then, where this machine times the networks, moves the factor until the
-uniform network's measured latency matches the final's (`measured_match`: a table can price two shapes alike that
-run at different speeds). It gives the uniform network the final network's long-term fine-tune (same recipe, steps,
-seed and teacher), scores both on the test split and times both end to end beside the reference in one interleaved
-sitting. `ship_verdict` says which is better on the task's metric, by how much, and whether the two were at equal
-measured latency; `final.pt` stays NetAdapt's.
+With `netadapt.compare_uniform: true` a run also cuts the reference uniformly (every group by one factor, the
+largest whose resource fits the final network's), then, where this machine times the networks, moves the factor
+until the uniform network's measured latency matches the final's (`measured_match`: a table can price two shapes
+alike that run at different speeds). It gives the uniform network the final network's long-term recipe (seed and
+teacher too) for as many steps as the final network had in all, scores both on the test split and times both end to
+end beside the reference in one interleaved sitting. `ship_verdict` says which is better on the task's metric, by
+how much, and whether the two were at equal measured latency; `final.pt` stays NetAdapt's.
 
 Equal training is equal fine-tune steps in all (`FineTuneSteps`): the final network carries the short-term fine-tune
 of every iteration it kept (each kept proposal's weights are the next iteration's start) before its long-term one,
