@@ -22,7 +22,6 @@ final's measured speedup; then the mean difference over the runs.
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
 import statistics
 import time
@@ -74,7 +73,7 @@ def bracket(run: Path, sittings: int, step: float, toward: str = "auto") -> dict
     slower = first[2] < first[1] if toward == "auto" else toward == "slower"  # auto: the other side of the final
     other = round(scale + step if slower else scale - step, 4)
     steps = FineTuneSteps.of(na, summary["iterations"])
-    recipe = dataclasses.replace(na.long_term, steps=steps.total)
+    recipe = steps.uniform_recipe(na.long_term)
     print(f"{run}: uniform x{scale:g} measured {first[2] / first[1]:.3f} of the final network; fine-tuning "
           f"uniform x{other:g} ({steps.total} steps: the final's {steps.path} short-term and {steps.long_term} "
           f"long-term)", flush=True)
@@ -90,8 +89,9 @@ def bracket(run: Path, sittings: int, step: float, toward: str = "auto") -> dict
     second = uniformly_pruned(reference, example, other, na.granularity, na.min_channels, exclude=na.exclude)
     second_test = fine_tuned(second, f"uniform x{other:g}")
     uniform_test = summary["ship"]["uniform"]["test"]
-    if summary["ship"].get("steps", {}).get("uniform") != steps.total:  # the run gave its counterpart fewer
-        print(f"{run}: the run's uniform x{scale:g} had {na.long_term.steps} steps; fine-tuning it again for "
+    given = summary["ship"].get("steps", {}).get("uniform", na.long_term.steps)  # a run before equal steps: long-term
+    if given != steps.total:
+        print(f"{run}: the run's uniform x{scale:g} had {given} steps; fine-tuning it again for "
               f"{steps.total}", flush=True)
         uniform_test = fine_tuned(uniform, f"uniform x{scale:g}")
         uniform = uniform.cpu().eval()
@@ -114,7 +114,6 @@ def reading(row: dict) -> dict:
     at_equal, bracketed = at_latency([(over_final[0], first["test"]), (over_final[1], second["test"])], 1.0)
     return {**row, "median_ms": {"reference": med[0], "final": med[1], "uniform": med[2], "second": med[3]},
             "speedup": statistics.median(m[0] / m[1] for m in ms),
-            "final_over_uniform": statistics.median(m[1] / m[2] for m in ms),
             "uniform_over_final": over_final[0], "second_over_final": over_final[1],
             "uniform_at_final_latency": at_equal, "bracketed": bracketed,
             "netadapt_minus_uniform": row["netadapt_test"] - at_equal}

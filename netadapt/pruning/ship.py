@@ -15,14 +15,15 @@ so the uniform network's long-term fine-tune is that many steps longer.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-from typing import Any, Callable
+from dataclasses import dataclass, replace
+from typing import Callable
 
 import torch
 from torch import nn
 
 from netadapt.pruning.baselines import largest_fitting
 from netadapt.pruning.uniform import uniformly_pruned
+from netadapt.runs.config import NetAdaptConfig, TrainConfig
 
 __all__ = ["UniformCounterpart", "FineTuneSteps", "uniform_counterpart", "measured_match", "ship_verdict",
            "EQUAL_LATENCY"]
@@ -41,7 +42,7 @@ class FineTuneSteps:
     long_term: int
 
     @classmethod
-    def of(cls, na: Any, iterations: int) -> "FineTuneSteps":
+    def of(cls, na: NetAdaptConfig, iterations: int) -> "FineTuneSteps":
         """A run of `iterations` kept iterations under `netadapt:` settings `na`: each kept proposal had the
         short-term fine-tune, or with `refine.top` the refining one (`refine.steps` in all, from the parent)."""
         per_iteration = na.refine.steps if na.refine.top else na.short_term.steps
@@ -50,6 +51,10 @@ class FineTuneSteps:
     @property
     def total(self) -> int:
         return self.path + self.long_term
+
+    def uniform_recipe(self, long_term: TrainConfig) -> TrainConfig:
+        """The uniform network's fine-tune: the final's long-term recipe for `total` steps."""
+        return replace(long_term, steps=self.total)
 
     def to_json(self) -> dict:
         return {"netadapt_path": self.path, "netadapt_long_term": self.long_term, "uniform": self.total}

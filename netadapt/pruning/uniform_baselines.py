@@ -6,7 +6,6 @@ the uniform network at the final network's price given as many fine-tune steps a
 from __future__ import annotations
 
 import copy
-import dataclasses
 from pathlib import Path
 from typing import Any, Callable
 
@@ -73,7 +72,7 @@ def fine_tuned_counterpart(reference: nn.Module, current: nn.Module, example: to
     model = counterpart.model
     log(f"uniform x{counterpart.scale:g} at the final network's {matched}: long-term fine-tune "
         f"({steps.total} steps: the final's {steps.path} short-term and {steps.long_term} long-term)")
-    train(model, task, dataclasses.replace(na.long_term, steps=steps.total), device=device, seed=cfg.seed + 1,
+    train(model, task, steps.uniform_recipe(na.long_term), device=device, seed=cfg.seed + 1,
           workers=cfg.data.workers, progress=progress, teacher=reference, desc="uniform")
     metrics = task.evaluate(model, "test", device=device)
     return model, {"scale": counterpart.scale, "resource": counterpart.resource, "test_metrics": metrics,
