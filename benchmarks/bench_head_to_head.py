@@ -287,7 +287,8 @@ def plot(rows: list[dict], metric: str, out: Path) -> None:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("run_dir")
-    parser.add_argument("--steps", type=int, default=1000, help="long-term fine-tune steps, the same for all")
+    parser.add_argument("--steps", type=int, default=1000,
+                        help="long-term fine-tune steps, the same for all (0: BatchNorm re-estimated only)")
     parser.add_argument("--seeds", type=int, default=3, help="seeds of the networks that decide the verdict")
     parser.add_argument("--netadapt-seeds", type=int, default=None,
                         help="seeds of NetAdapt's final network, if not --seeds")

@@ -11,13 +11,17 @@ from typing import Any
 
 import torch
 from torch import nn
+from torch.utils.data import DataLoader
 
 from netadapt.errors import RunError
 from netadapt.pruning.checkpointed import checkpointed_finetune
 from netadapt.pruning.restore import restore_pruned
+from netadapt.pruning.screening import reestimate_batchnorm
 from netadapt.runs.checkpoint import read_checkpoint
 
-__all__ = ["Candidate", "fine_tuned", "iteration_network", "netadapt_network"]
+__all__ = ["BN_ONLY_BATCHES", "Candidate", "batchnorm_only", "fine_tuned", "iteration_network", "netadapt_network"]
+
+BN_ONLY_BATCHES = 32  # train batches a network given no fine-tune (0 steps) re-estimates its BatchNorm on
 
 
 @dataclasses.dataclass(frozen=True)
@@ -46,14 +50,31 @@ def netadapt_network(run_dir: Path, reference: nn.Module, iteration: int, exampl
     return iteration_network(Path(run_dir) / "checkpoints", reference, iteration, example)
 
 
+def batchnorm_only(model: nn.Module, task: Any, batch_size: int, seed: int) -> nn.Module:
+    """`model` with its BatchNorm statistics re-estimated on BN_ONLY_BATCHES train batches drawn with `seed`, its
+    weights untouched: a fine-tune budget of 0 steps."""
+    loader = DataLoader(task.dataset("train"), batch_size=batch_size, shuffle=True,
+                        generator=torch.Generator().manual_seed(seed))
+    batches = []
+    for rgb, _ in loader:
+        batches.append(rgb)
+        if len(batches) >= BN_ONLY_BATCHES:
+            break
+    reestimate_batchnorm(model, batches)
+    return model
+
+
 def fine_tuned(work: Path, c: Candidate, seed: int, cfg: Any, task: Any, reference: nn.Module, recipe: Any,
                run_dir: Path | None = None) -> nn.Module:
     """The candidate after the common long-term fine-tune `recipe` with `seed`, from WORK if an earlier call made
     it. NetAdapt's final network with seed 0 under the run's own long-term recipe is the run's final.pt: the run
-    fine-tuned the same network with the same recipe and seed."""
+    fine-tuned the same network with the same recipe and seed. A recipe of 0 steps re-estimates BatchNorm alone
+    (`batchnorm_only`), which takes seconds and is not kept."""
     model = copy.deepcopy(c.start)
     if c.family == "reference":
         return model
+    if recipe.steps == 0:
+        return batchnorm_only(model, task, recipe.batch_size, cfg.seed + 1 + 1000 * seed)
     if (c.name == "NetAdapt final" and seed == 0 and recipe == cfg.netadapt.long_term and run_dir is not None
             and (Path(run_dir) / "final.pt").is_file()):
         model.load_state_dict(read_checkpoint(Path(run_dir) / "final.pt")["state_dict"])
