@@ -40,6 +40,7 @@ import torch
 
 from netadapt.app.plots import load_run_models
 from netadapt.io import write_json_atomic
+from netadapt.latency.fingerprint import device_fingerprint
 from netadapt.latency.quiet import wait_until_quiet
 from netadapt.oracles import create_oracle
 from netadapt.oracles.latency import LatencyOracle
@@ -432,7 +433,9 @@ def retime(args, reference, example, metric: str, threads: int, out: Path) -> No
     for line in result["lines"]:
         print(line)
     name = Path(args.retime).stem + "-retimed"
+    host = device_fingerprint("onnxruntime", "cpu", threads)
     write_json_atomic(out / f"{name}.json", {**earlier, "retimed_from": args.retime, "sittings": args.sittings,
+                                             "host": host.describe(), "host_key": host.key,
                                              "rounds": args.rounds, "repeats": args.repeats,
                                              "waited_for_quiet_s": waited, "date": time.strftime("%Y-%m-%d"),
                                              "rows": rows, "verdict": result})

@@ -114,3 +114,109 @@ def test_the_published_shape_is_reused_by_its_recorded_widths(bench):
     assert bench._same_network(published, [16, 16], recorded, None, None, None)
     assert not bench._same_network(published, [16, 24], recorded, None, None, None)
     assert not bench._same_network(published, [16, 16], {**recorded, "family": "netadapt"}, None, None, None)
+
+
+class _Scenes(torch.utils.data.Dataset):
+    """Eight 1x4x4 inputs of mean 3 (targets unused): what a BatchNorm re-estimated on them reads."""
+
+    def __len__(self):
+        return 8
+
+    def __getitem__(self, i):
+        return torch.full((1, 4, 4), 3.0) + 0.1 * i, torch.zeros(1, 4, 4)
+
+
+class _Task:
+    def dataset(self, split):
+        return _Scenes()
+
+
+def test_a_budget_of_zero_steps_re_estimates_batchnorm_and_leaves_the_weights(tmp_path):
+    from netadapt.pruning.comparison import Candidate, batchnorm_only, fine_tuned
+    from netadapt.runs.config import TrainConfig
+
+    torch.manual_seed(0)
+    net = nn.Sequential(nn.Conv2d(1, 2, 1), nn.BatchNorm2d(2))
+    weights = net[0].weight.detach().clone()
+    assert net[1].running_mean.tolist() == [0.0, 0.0]
+    out = batchnorm_only(net, _Task(), batch_size=4, seed=0)
+    conv_mean = net[0](torch.stack([_Scenes()[i][0] for i in range(8)])).mean(dim=(0, 2, 3))
+    assert torch.allclose(out[1].running_mean, conv_mean.detach(), atol=1e-5)  # the statistics of all 8 scenes
+    assert torch.equal(out[0].weight, weights)
+
+    class Cfg:
+        seed = 0
+    start = nn.Sequential(nn.Conv2d(1, 2, 1), nn.BatchNorm2d(2))
+    c = Candidate("uniform x0.5", "uniform", 0.5, 1, start)
+    model = fine_tuned(tmp_path, c, 0, Cfg(), _Task(), start, TrainConfig(steps=0, batch_size=4))
+    assert model is not start and model[1].running_mean.abs().sum() > 0
+    assert start[1].running_mean.tolist() == [0.0, 0.0]  # the candidate's start is not touched
+    assert list(tmp_path.iterdir()) == []  # nothing kept: it takes seconds
+
+
+def _h2h(path, steps, netadapt, uniform, seeds=1):
+    import json
+    rows = [{"name": "reference", "family": "reference", "seeds": 1, "test_delta1": 0.877, "test_delta1_sd": 0.0},
+            {"name": "uniform x0.578 (at NetAdapt's latency)", "family": "uniform", "seeds": seeds,
+             "test_delta1": uniform, "test_delta1_sd": 0.001 if seeds > 1 else 0.0, "latency_ms": 6.2},
+            {"name": "uniform x0.70", "family": "uniform", "seeds": 1, "test_delta1": 0.9, "test_delta1_sd": 0.0},
+            {"name": "NetAdapt final", "family": "netadapt", "seeds": 1, "test_delta1": netadapt,
+             "test_delta1_sd": 0.0, "latency_ms": 6.4}]
+    path.write_text(json.dumps({"benchmark": "head_to_head", "run_dir": "runs/r2x", "metric": "delta1",
+                                "steps": steps, "rows": rows}))
+    return str(path)
+
+
+def test_the_budget_axis_joins_the_deciding_networks_by_steps_and_keeps_the_most_seeds(tmp_path):
+    spec = importlib.util.spec_from_file_location("bench_fine_tune_budget", SCRIPT.parent / "bench_fine_tune_budget.py")
+    budget = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(budget)
+    paths = [_h2h(tmp_path / "a.json", 1500, 0.80, 0.81), _h2h(tmp_path / "b.json", 0, 0.60, 0.20),
+             _h2h(tmp_path / "c.json", 1500, 0.80, 0.83, seeds=3)]
+    runs = budget.points(paths, {"runs/r2x": "2x"})
+    run = runs["2x"]
+    assert run["reference"] == 0.877
+    assert [(p["steps"], p["mean"]) for p in run["families"]["netadapt"]] == [(0, 0.60), (1500, 0.80)]
+    # The curve's x0.70 is not a network at NetAdapt's latency; of the two 1,500-step readings, the 3 seeds'.
+    assert [(p["steps"], p["mean"], p["seeds"]) for p in run["families"]["uniform"]] == [(0, 0.20, 1), (1500, 0.83, 3)]
+    assert (tmp_path / "fig.png") == budget.plot(runs, tmp_path / "fig.png") and (tmp_path / "fig.png").stat().st_size
+    with pytest.raises(SystemExit, match="not a head-to-head JSON"):
+        (tmp_path / "x.json").write_text('{"benchmark": "ship_bracket"}')
+        budget.points([str(tmp_path / "x.json")], {})
+
+
+def _retimed(path, steps, rows, host="AMD EPYC (25/1/1; avx2), 2 cores"):
+    import json
+    path.write_text(json.dumps({"benchmark": "head_to_head", "steps": steps, "distill": 0.0, "test_samples": 1000,
+                                "metric": "delta1", "host": host, "rows": rows}))
+    return str(path)
+
+
+def _row(name, family, knob, widths, speedups, delta1, seeds=1):
+    return {"name": name, "family": family, "knob": knob, "widths": widths, "speedup_sittings": speedups,
+            "test_delta1": delta1, "test_delta1_sd": 0.002 if seeds > 1 else 0.0, "seeds": seeds}
+
+
+def test_the_pareto_picture_reads_median_speedups_keeps_a_network_once_and_refuses_mixed_training(tmp_path):
+    spec = importlib.util.spec_from_file_location("bench_pareto", SCRIPT.parent / "bench_pareto.py")
+    pareto = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(pareto)
+    a = _retimed(tmp_path / "a.json", 1500, [
+        _row("reference", "reference", None, {"g": 64}, [1.0, 1.0, 1.0], 0.877),
+        _row("uniform x0.50", "uniform", 0.5, {"g": 32}, [2.0, 2.6, 2.2], 0.85),
+        _row("NetAdapt iter 9", "netadapt", 9.0, {"g": 40}, [1.5, 1.4, 1.9], 0.86)])
+    b = _retimed(tmp_path / "b.json", 1500, [
+        _row("uniform x0.5 (at NetAdapt's latency)", "uniform", 0.5, {"g": 32}, [2.1, 2.1, 2.1], 0.853, seeds=3)])
+    picture = pareto.points([a, b])
+    by_name = {p["name"]: p for p in picture["points"]}
+    assert by_name["NetAdapt iter 9"]["speedup"] == 1.5 and by_name["NetAdapt iter 9"]["speedup_range"] == [1.4, 1.9]
+    assert "uniform x0.50" not in by_name  # the same widths with 3 seeds in b
+    assert by_name["uniform x0.5 (at NetAdapt's latency)"]["mean"] == 0.853
+    assert pareto.plot(picture, tmp_path / "p.png").stat().st_size > 0
+    c = _retimed(tmp_path / "c.json", 6000, [_row("reference", "reference", None, {"g": 64}, [1.0], 0.877)])
+    with pytest.raises(SystemExit, match="the JSONs differ in steps"):
+        pareto.points([a, c])
+    d = _retimed(tmp_path / "d.json", 1500, [_row("reference", "reference", None, {"g": 64}, [1.0], 0.877)],
+                 host="Intel Xeon")
+    with pytest.raises(SystemExit, match="the JSONs differ in host"):
+        pareto.points([a, d])

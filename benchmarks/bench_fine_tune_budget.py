@@ -1,0 +1,108 @@
+"""The fine-tune budget as an axis: test metric against long-term fine-tune steps for NetAdapt's final network and
+the baselines at its latency, one panel per run.
+
+Reads head-to-head JSONs (`bench_head_to_head.py --deciding-only --steps N`, one per budget; `--steps 0` gives each
+network its BatchNorm re-estimated alone) and joins them per run directory: for each of NetAdapt's final network,
+uniform width scaling and global L2 at its table latency, the test metric (mean and spread over seeds) at every
+budget measured. Writes one JSON and one figure, and prints a table.
+
+    python benchmarks/bench_head_to_head.py runs/flagship-record --steps 500 --deciding-only --seeds 1 \
+        --families netadapt uniform --work runs/h2h-budget --out runs/budget-500
+    python benchmarks/bench_fine_tune_budget.py runs/budget-0/head-to-head-deciding.json \
+        runs/budget-500/head-to-head-deciding.json ... --out benchmarks/results/fine-tune-budget
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+from netadapt.io import atomic_path, write_json_atomic
+
+FAMILIES = {"netadapt": ("D-", "C0", "NetAdapt's final network"),
+            "uniform": ("o-", "C1", "uniform width scaling at its table latency"),
+            "global_l2": ("s-", "C2", "global L2, one shot, at its table latency")}
+
+
+def points(paths: list[str], labels: dict[str, str]) -> dict[str, dict]:
+    """run label -> {"run_dir", "reference", family -> [{steps, mean, sd, seeds, latency_ms, name}]}, from the
+    deciding rows of every JSON; a network measured at the same steps in two JSONs keeps the one with more seeds."""
+    runs: dict[str, dict] = {}
+    for path in paths:
+        data = json.loads(Path(path).read_text())
+        if data.get("benchmark") != "head_to_head":
+            raise SystemExit(f"{path}: not a head-to-head JSON (benchmark: {data.get('benchmark')!r})")
+        metric, steps = data["metric"], data["steps"]
+        label = labels.get(data["run_dir"], data["run_dir"])
+        run = runs.setdefault(label, {"run_dir": data["run_dir"], "metric": metric, "families": {}})
+        for row in data["rows"]:
+            if row["family"] == "reference":
+                run["reference"] = row[f"test_{metric}"]
+                continue
+            if row["family"] not in FAMILIES or not (row["name"] == "NetAdapt final" or "at NetAdapt" in row["name"]):
+                continue
+            series = run["families"].setdefault(row["family"], {})
+            earlier = series.get(steps)
+            if earlier is None or row["seeds"] > earlier["seeds"]:
+                series[steps] = {"steps": steps, "name": row["name"], "mean": row[f"test_{metric}"],
+                                 "sd": row[f"test_{metric}_sd"], "seeds": row["seeds"],
+                                 "latency_ms": row.get("latency_ms"), "from": path}
+    for run in runs.values():
+        run["families"] = {f: [s[k] for k in sorted(s)] for f, s in run["families"].items()}
+    return runs
+
+
+def plot(runs: dict[str, dict], out: Path) -> Path:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, len(runs), figsize=(5.2 * len(runs), 4.2), squeeze=False)
+    for ax, (label, run) in zip(axes[0], runs.items()):
+        budgets = sorted({p["steps"] for series in run["families"].values() for p in series})
+        place = {s: i for i, s in enumerate(budgets)}  # evenly spaced: 0 and 6,000 on one axis
+        for family, series in run["families"].items():
+            marker, colour, name = FAMILIES[family]
+            ax.errorbar([place[p["steps"]] for p in series], [p["mean"] for p in series],
+                        yerr=[p["sd"] for p in series], fmt=marker, color=colour, label=name, capsize=3)
+        if "reference" in run:
+            ax.axhline(run["reference"], color="k", lw=0.8, ls=":", label="unpruned reference")
+        ax.set_xticks(range(len(budgets)), [f"{s:,}" if s else "0\n(BN only)" for s in budgets])
+        ax.set_xlabel("long-term fine-tune steps (batch 8)")
+        ax.set_ylabel(f"test {run['metric']}")
+        ax.set_title(label, fontsize=10)
+        ax.grid(alpha=0.3)
+        ax.legend(frameon=False, fontsize=8, loc="lower right")
+    fig.suptitle("The same fine-tune for each network; error bars: spread over seeds where more than one", fontsize=9)
+    fig.tight_layout()
+    with atomic_path(out) as tmp:
+        fig.savefig(tmp, dpi=130, format="png")
+    plt.close(fig)
+    return out
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("jsons", nargs="+", help="head-to-head JSONs, one per fine-tune budget")
+    parser.add_argument("--label", nargs=2, action="append", default=[], metavar=("RUN_DIR", "LABEL"),
+                        help="a panel's title for the JSONs of RUN_DIR (as they record it)")
+    parser.add_argument("--out", default="benchmarks/results/fine-tune-budget", help="folder for the JSON and figure")
+    args = parser.parse_args()
+    runs = points(args.jsons, dict(args.label))
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    for label, run in runs.items():
+        print(f"\n{label} ({run['run_dir']}), test {run['metric']}; reference {run.get('reference', float('nan')):.4f}")
+        for family, series in run["families"].items():
+            cells = "  ".join(f"{p['steps']:>5}: {p['mean']:.4f}" + (f" +- {p['sd']:.4f}" if p["seeds"] > 1 else "")
+                              for p in series)
+            print(f"  {family:<10} {cells}")
+    write_json_atomic(out / "fine-tune-budget.json", {"benchmark": "fine_tune_budget", "inputs": args.jsons,
+                                                      "runs": runs})
+    print(f"\nwrote {plot(runs, out / 'fine-tune-budget.png')} and {out / 'fine-tune-budget.json'}")
+
+
+if __name__ == "__main__":
+    main()
