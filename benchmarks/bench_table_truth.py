@@ -3,8 +3,9 @@
     python benchmarks/bench_table_truth.py experiments/fastdepth-quick.yaml \
         --tables latency_tables/fastdepth-ort-cpu-2t.csv ~/.cache/netadapt/tables/KEY/fastdepth-quick.csv
 
-Draws N random pruned shapes of the configured model (a keep level per network, uniform in [0.3, 1], jittered
-by +-25% per width; or, with --draw independent, each width uniform in 30-100% of the reference's), rounds them
+Draws N random pruned shapes of the configured model (a keep level per network, uniform in [0.3, 1] or in
+--levels, jittered by +-25% per width; or, with --draw independent, each width uniform in 30-100% of the
+reference's, or in --levels), adds a run's own shapes with --run (every --every-th iteration), rounds them
 to the granularity grid, and times each one end to end here with its own harness: torch's exporter, a plain
 ONNX Runtime session with default options and the configured threads, networks interleaved in rounds (in a new
 random order each round, untimed warm-up calls before every block), the median over all rounds. None of
@@ -24,6 +25,7 @@ import random
 import statistics
 import time
 import warnings
+from pathlib import Path
 
 import numpy as np
 import onnxruntime as ort
@@ -34,22 +36,42 @@ from netadapt.latency.fidelity import spearman
 from netadapt.latency.fingerprint import device_fingerprint
 from netadapt.latency.shapes import config_space, space_template
 from netadapt.latency.table import LatencyTable
+from netadapt.pruning.groups import channel_groups
 from netadapt.runs.config import load_config
+from netadapt.runs.rundir import read_rows
 
 
-def draw_shapes(space, n: int, seed: int, granularity: int, draw: str) -> list[tuple[int, ...]]:
-    """The reference's widths, then `n` random pruned shapes on the granularity grid, coupled as the model needs."""
+def draw_shapes(space, n: int, seed: int, granularity: int, draw: str, levels: tuple[float, float] = (0.3, 1.0)
+                ) -> list[tuple[int, ...]]:
+    """The reference's widths, then `n` random pruned shapes on the granularity grid, coupled as the model needs:
+    keep ratios drawn in `levels` (a level per network, or one per width with the independent draw)."""
     rng = np.random.default_rng(seed)
     shapes = [tuple(space.widths)]
     while len(shapes) < n + 1:
-        level = rng.uniform(0.3, 1.0)
+        level = rng.uniform(*levels)
         widths = []
         for w in space.widths:
-            keep = rng.uniform(0.3, 1.0) if draw == "independent" else min(1.0, level * rng.uniform(0.75, 1.25))
+            keep = rng.uniform(*levels) if draw == "independent" else min(1.0, level * rng.uniform(0.75, 1.25))
             widths.append(int(min(w, max(granularity, granularity * round(w * keep / granularity)))))
         shape = tuple(space.couple(widths))
         if shape not in shapes:
             shapes.append(shape)
+    return shapes
+
+
+def run_shapes(run_dir: str, space, input_size: tuple[int, int], every: int) -> list[tuple[int, ...]]:
+    """The widths after every `every`-th iteration of a run (and after its last), from its history.csv, as the
+    space's width slots: each channel group's width given to every layer the group names."""
+    reference = space.build(tuple(space.widths))
+    example = torch.zeros(1, 3, *input_size)
+    names = [g.name for g in channel_groups(reference, example)]
+    labels = [label for label, _ in reference.width_layers()]
+    rows = read_rows(Path(run_dir) / "history.csv")
+    picked = rows[::every] + ([rows[-1]] if (len(rows) - 1) % every else [])
+    shapes = []
+    for row in picked:
+        by_label = {part: int(w) for name, w in zip(names, row["widths"].split()) for part in name.split("+")}
+        shapes.append(tuple(space.couple([by_label.get(label, w) for label, w in zip(labels, space.widths)])))
     return shapes
 
 
@@ -112,6 +134,10 @@ def main() -> int:
     parser.add_argument("--n", type=int, default=30, help="random pruned shapes (the reference is timed too)")
     parser.add_argument("--seed", type=int, default=2026, help="shape draw (the tables' own draws use others)")
     parser.add_argument("--draw", choices=("level", "independent"), default="level")
+    parser.add_argument("--levels", nargs=2, type=float, default=(0.3, 1.0), metavar=("LOW", "HIGH"),
+                        help="the keep ratios drawn (default 0.3 1.0; 0.1 0.5 for deep compression)")
+    parser.add_argument("--run", help="also time a run's shapes: after every --every-th iteration and its last")
+    parser.add_argument("--every", type=int, default=5)
     parser.add_argument("--rounds", type=int, default=8)
     parser.add_argument("--calls", type=int, default=40, help="timed calls per network per round")
     parser.add_argument("--warmup", type=int, default=15, help="untimed calls before each block")
@@ -122,7 +148,9 @@ def main() -> int:
     cfg = load_config(args.config, args.set)
     space = config_space(cfg)
     template = space_template(space, tuple(cfg.input_size))
-    shapes = draw_shapes(space, args.n, args.seed, cfg.netadapt.granularity, args.draw)
+    shapes = draw_shapes(space, args.n, args.seed, cfg.netadapt.granularity, args.draw, tuple(args.levels))
+    if args.run:
+        shapes += [w for w in run_shapes(args.run, space, tuple(cfg.input_size), args.every) if w not in shapes]
     fingerprint = device_fingerprint(cfg.resource.backend, cfg.resource.device, cfg.resource.threads)
     print(f"device: {fingerprint.describe()}")
     models = [onnx_bytes(space.build(w), tuple(cfg.input_size)) for w in shapes]
@@ -143,7 +171,8 @@ def main() -> int:
                          "table_built": table.meta.date}
         print(f"{path[-60:]:60s} {s['mape']:6.1%} {s['within_10']:6.0%} {s['spearman']:6.3f} {s['bias']:+7.1%} "
               f"{s['saving_mae_points']:8.2f} pt")
-    out = {"config": args.config, "draw": args.draw, "seed": args.seed, "rounds": args.rounds, "calls": args.calls,
+    out = {"config": args.config, "draw": args.draw, "levels": list(args.levels), "run": args.run,
+           "seed": args.seed, "rounds": args.rounds, "calls": args.calls,
            "device": fingerprint.to_json(), "load_before": load_before, "load_after": load_after,
            "seconds": round(seconds, 1), "shapes": [list(w) for w in shapes], "measured_ms": measured,
            "tables": results, "date": time.strftime("%Y-%m-%dT%H:%M:%S%z")}

@@ -25,3 +25,23 @@ def write_yaml(tmp_path):
         return str(path)
 
     return _write
+
+
+class _NoOtherLoad:
+    """The stop check's view of other processes on a quiet machine: none (the suite's runs must not wait on
+    whatever else the machine runs; tests/test_confirmation.py checks the busy path itself)."""
+
+    share = 0.0
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        return None
+
+
+@pytest.fixture(autouse=True)
+def _quiet_stop_checks(monkeypatch):
+    import netadapt.pruning.confirmation
+
+    monkeypatch.setattr(netadapt.pruning.confirmation, "OtherLoad", _NoOtherLoad)

@@ -118,3 +118,36 @@ def test_the_stop_is_measured_against_the_reference_once_and_kept(tmp_path):
     again = check_stop(RunDir(tmp_path), paired_sampler(reference, machine, RULE), current, EXAMPLE, 3, 12.9,
                        12.9 * 0.7, "on the table", said.append)
     assert again == check and machine.blocks == 0 and len(said) == 1
+
+
+def test_a_stop_check_measured_on_a_busy_machine_is_measured_again_once_it_is_quiet(tmp_path, monkeypatch):
+    import netadapt.pruning.confirmation as confirmation
+
+    shares = iter([0.45, 0.02, 0.0])  # the check measured busy, then quiet; a third, quiet check to compare
+
+    class Load:
+        def __enter__(self):
+            return self
+
+        def __exit__(self, *exc):
+            self.share = next(shares)
+
+    waits = []
+    monkeypatch.setattr(confirmation, "OtherLoad", Load)
+    monkeypatch.setattr(confirmation, "wait_until_quiet", lambda max_wait: waits.append(max_wait) or 42.0)
+    reference = TinyEncoderDecoder()
+    current = pruned_copy(reference, channel_groups(reference, EXAMPLE)[0], 16)
+    machine, said = QuietMachine(), []
+    check = check_stop(RunDir(tmp_path), paired_sampler(reference, machine, RULE), current, EXAMPLE, 3, 12.9,
+                       12.9 * 0.7, "on the table", said.append)
+    assert waits == [confirmation.STOP_CHECK_WAIT_S]
+    assert said[0] == ("iteration 3: other processes kept 45% of the CPUs busy while the stop was measured (0.752 "
+                       "of the reference); waiting for a quiet machine to measure it again")
+    assert check["others_busy"] == 0.02 and check["busy_at_first"] == 0.45 and check["waited_s"] == 42.0
+    assert check["measured_share"] == pytest.approx(97 / 129) and check["meets"] is False
+    once = QuietMachine()  # what one check times on a quiet machine
+    check_stop(RunDir(tmp_path / "once"), paired_sampler(reference, once, RULE), current, EXAMPLE, 3, 12.9, 12.9 * 0.7,
+               "on the table", [].append)
+    assert machine.blocks == 2 * once.blocks  # measured twice: the fresh rounds are timed anew
+    assert said[1:] == ["budget met on the table after 3 iterations; measured here at 0.752 of the reference "
+                        "against 0.700: not yet, pruning on"]

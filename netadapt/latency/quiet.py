@@ -9,7 +9,7 @@ import subprocess
 import sys
 import time
 
-__all__ = ["busy_fraction", "cpu_times", "run_watched", "tree_ticks", "wait_until_quiet"]
+__all__ = ["OtherLoad", "busy_fraction", "cpu_times", "run_watched", "tree_ticks", "wait_until_quiet"]
 
 
 def cpu_times() -> tuple[int, int]:
@@ -76,6 +76,26 @@ def _is_descendant(pid: int, ppid: int, root: int) -> bool:
         except OSError:
             return False
     return False
+
+
+class OtherLoad:
+    """`with OtherLoad() as load: ...`: afterwards `load.share` is the share of all CPUs that other processes (not
+    this one or its children) kept busy meanwhile; 0 where /proc is not there."""
+
+    share: float = 0.0
+
+    def __enter__(self) -> "OtherLoad":
+        self._live = os.path.exists("/proc/stat")
+        if self._live:
+            self._start = (*cpu_times(), tree_ticks(os.getpid()))
+        return self
+
+    def __exit__(self, *exc) -> None:
+        if not self._live:
+            return
+        (total0, idle0, mine0), (total1, idle1, mine1) = self._start, (*cpu_times(), tree_ticks(os.getpid()))
+        busy = (total1 - total0) - (idle1 - idle0)
+        self.share = max(0.0, (busy - (mine1 - mine0)) / max(1, total1 - total0))
 
 
 def run_watched(command: list[str], interval: float = 5.0) -> tuple[int, dict[str, float]]:

@@ -21,6 +21,7 @@ from torch import nn
 
 from netadapt.io import IntegrityError, write_json_atomic
 from netadapt.latency.paired import PairedRule, PairedSampler, PairedSaving, chained_bound
+from netadapt.latency.quiet import OtherLoad, wait_until_quiet
 from netadapt.pruning.evaluation import IterationState
 from netadapt.pruning.groups import ChannelGroup, group_widths, pruned_copy
 from netadapt.pruning.iteration_proposals import MAX_HALVINGS
@@ -30,7 +31,7 @@ from netadapt.runs.rundir import RunDir
 
 __all__ = ["TABLE_SAVING_TOLERANCE", "CONFIRM_STEPS", "confirm_cut", "chained_interval", "paired_sampler",
            "reference_checker", "screen_order", "confirm_proposals", "confirm_screened", "plausible", "confirms_stop",
-           "check_stop"]
+           "check_stop", "STOP_CHECK_BUSY", "STOP_CHECK_WAIT_S"]
 
 # A measured saving further than this (a share of the parent's latency) plus its own bound from what this machine's
 # table predicts for the same cut is measured again before it is believed (the table's error on savings was at
@@ -40,6 +41,13 @@ TABLE_SAVING_TOLERANCE = 0.03
 # How many grid steps further a searched cut that fresh rounds do not confirm is taken before the next group is
 # searched instead.
 CONFIRM_STEPS = 2
+
+# A stop check that other processes kept more than this share of the CPUs busy, and that found the budget not met,
+# is measured again once the machine is quiet (waiting at most STOP_CHECK_WAIT_S): on a 2-core machine with a
+# 1-thread job beside the run, nine checks read networks at 0.33-0.44 of the reference that the quiet machine
+# measured at 0.15-0.23 (docs/latency.md, the stop on a busy machine).
+STOP_CHECK_BUSY = 0.10
+STOP_CHECK_WAIT_S = 600.0
 
 Log = Callable[[str], None]
 Measured = dict[Proposal, tuple[float, bool, float]]  # proposal -> (measured saving, confirmed, its bound)
@@ -230,10 +238,25 @@ def check_stop(rd: RunDir, sampler: PairedSampler, current: nn.Module, example: 
         return done
     share = budget / initial
     key = tuple(group_widths(current, example).values())
-    verdict = sampler.saving(lambda: copy.deepcopy(current), key, 1 - budget / initial)
+    with OtherLoad() as load:
+        verdict = sampler.saving(lambda: copy.deepcopy(current), key, 1 - budget / initial)
+    others, waited = load.share, None
+    if not verdict.meets and others > STOP_CHECK_BUSY:
+        # Other processes on the CPUs stall the timed network's threads, and a small network more than the
+        # reference, so a busy check reads the share too high: measured again, in fresh rounds, once it is quiet.
+        log(f"iteration {iteration}: other processes kept {others:.0%} of the CPUs busy while the stop was "
+            f"measured ({1 - verdict.mean:.3f} of the reference); waiting for a quiet machine to measure it again")
+        waited = round(wait_until_quiet(max_wait=STOP_CHECK_WAIT_S), 1)
+        with OtherLoad() as load:
+            verdict = sampler.fresh().saving(lambda: copy.deepcopy(current), key, 1 - budget / initial)
     check = {"iteration": iteration, "budget_share": share, "measured_share": 1 - verdict.mean,
              "bound": verdict.bound, "rounds": verdict.rounds, "resolved": verdict.resolved,
-             "meets": bool(verdict.meets)}
+             "meets": bool(verdict.meets), "others_busy": round(load.share, 3)}
+    if waited is not None:
+        check.update(busy_at_first=round(others, 3), waited_s=waited)
+    if load.share > STOP_CHECK_BUSY:
+        log(f"iteration {iteration}: other processes kept {load.share:.0%} of the CPUs busy while the stop was "
+            f"measured: the reading may be high; run on a quiet machine for a stop that holds there")
     log(f"budget met {by} after {iteration} iterations; measured here at {check['measured_share']:.3f} of the "
         f"reference against {share:.3f}: " + ("confirmed" if verdict.meets else "not yet, pruning on"))
     write_json_atomic(path, checks + [check])
