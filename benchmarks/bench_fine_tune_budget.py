@@ -20,7 +20,7 @@ from pathlib import Path
 
 from netadapt.io import atomic_path, write_json_atomic
 
-FAMILIES = {"netadapt": ("D-", "C0", "NetAdapt's final network"),
+FAMILIES = {"netadapt": ("D-", "C0", "NetAdapt's final network (after its path's short-term steps)"),
             "uniform": ("o-", "C1", "uniform width scaling at its table latency"),
             "global_l2": ("s-", "C2", "global L2, one shot, at its table latency")}
 
@@ -59,7 +59,7 @@ def plot(runs: dict[str, dict], out: Path) -> Path:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, axes = plt.subplots(1, len(runs), figsize=(5.2 * len(runs), 4.2), squeeze=False)
+    fig, axes = plt.subplots(1, len(runs), figsize=(6.2 * len(runs), 4.4), squeeze=False)
     for ax, (label, run) in zip(axes[0], runs.items()):
         budgets = sorted({p["steps"] for series in run["families"].values() for p in series})
         place = {s: i for i, s in enumerate(budgets)}  # evenly spaced: 0 and 6,000 on one axis
@@ -75,7 +75,7 @@ def plot(runs: dict[str, dict], out: Path) -> Path:
         ax.set_title(label, fontsize=10)
         ax.grid(alpha=0.3)
         ax.legend(frameon=False, fontsize=8, loc="lower right")
-    fig.suptitle("The same fine-tune for each network; error bars: spread over seeds where more than one", fontsize=9)
+    fig.suptitle("Each network given the same long-term fine-tune; error bars: spread over seeds", fontsize=9)
     fig.tight_layout()
     with atomic_path(out) as tmp:
         fig.savefig(tmp, dpi=130, format="png")

@@ -45,7 +45,7 @@ CONFIRM_STEPS = 2
 # A stop check that other processes kept more than this share of the CPUs busy, and that found the budget not met,
 # is measured again once the machine is quiet (waiting at most STOP_CHECK_WAIT_S): on a 2-core machine with a
 # 1-thread job beside the run, nine checks read networks at 0.33-0.44 of the reference that the quiet machine
-# measured at 0.15-0.23 (docs/latency.md, the stop on a busy machine).
+# measured at 0.15-0.24 (docs/latency.md, the stop on a busy machine).
 STOP_CHECK_BUSY = 0.10
 STOP_CHECK_WAIT_S = 600.0
 
