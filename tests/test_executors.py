@@ -288,14 +288,17 @@ def test_an_exception_in_a_task_is_returned_once_not_retried(ray_instance, tmp_p
 
 def test_closing_the_results_early_stops_the_tasks_still_running(ray_instance, tmp_path):
     def fn(job, shared):
-        if job > 0:
-            time.sleep(3)
+        if job > 0:  # still running until released (or 60 s), however slowly a loaded machine starts job 0
+            deadline = time.time() + 60
+            while not (Path(shared) / "release").exists() and time.time() < deadline:
+                time.sleep(0.1)
             (Path(shared) / f"finished-{job}").touch()
         return job
 
     results = ray_executor().map(fn, [0, 1, 2, 3], str(tmp_path))
     assert next(results) == (0, 0)
     results.close()  # what an interrupted iteration does (the engine closes it in a finally)
+    (tmp_path / "release").touch()  # a task that was not stopped finishes now
     time.sleep(5)
     assert not list(tmp_path.glob("finished-*"))
 
