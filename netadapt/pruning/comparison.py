@@ -11,12 +11,11 @@ from typing import Any
 
 import torch
 from torch import nn
-from torch.utils.data import DataLoader
 
 from netadapt.errors import RunError
 from netadapt.pruning.checkpointed import checkpointed_finetune
 from netadapt.pruning.restore import restore_pruned
-from netadapt.pruning.screening import reestimate_batchnorm
+from netadapt.pruning.screening import reestimate_batchnorm, train_batches
 from netadapt.runs.checkpoint import read_checkpoint
 
 __all__ = ["BN_ONLY_BATCHES", "Candidate", "batchnorm_only", "fine_tuned", "iteration_network", "netadapt_network"]
@@ -53,14 +52,7 @@ def netadapt_network(run_dir: Path, reference: nn.Module, iteration: int, exampl
 def batchnorm_only(model: nn.Module, task: Any, batch_size: int, seed: int) -> nn.Module:
     """`model` with its BatchNorm statistics re-estimated on BN_ONLY_BATCHES train batches drawn with `seed`, its
     weights untouched: a fine-tune budget of 0 steps."""
-    loader = DataLoader(task.dataset("train"), batch_size=batch_size, shuffle=True,
-                        generator=torch.Generator().manual_seed(seed))
-    batches = []
-    for rgb, _ in loader:
-        batches.append(rgb)
-        if len(batches) >= BN_ONLY_BATCHES:
-            break
-    reestimate_batchnorm(model, batches)
+    reestimate_batchnorm(model, train_batches(task, batch_size, BN_ONLY_BATCHES, seed))
     return model
 
 

@@ -238,8 +238,11 @@ def check_stop(rd: RunDir, sampler: PairedSampler, current: nn.Module, example: 
         return done
     share = budget / initial
     key = tuple(group_widths(current, example).values())
+    def network():
+        return copy.deepcopy(current)
+
     with OtherLoad() as load:
-        verdict = sampler.saving(lambda: copy.deepcopy(current), key, 1 - budget / initial)
+        verdict = sampler.saving(network, key, 1 - share)
     others, waited = load.share, None
     if not verdict.meets and others > STOP_CHECK_BUSY:
         # Other processes on the CPUs stall the timed network's threads, and a small network more than the
@@ -248,7 +251,7 @@ def check_stop(rd: RunDir, sampler: PairedSampler, current: nn.Module, example: 
             f"measured ({1 - verdict.mean:.3f} of the reference); waiting for a quiet machine to measure it again")
         waited = round(wait_until_quiet(max_wait=STOP_CHECK_WAIT_S), 1)
         with OtherLoad() as load:
-            verdict = sampler.fresh().saving(lambda: copy.deepcopy(current), key, 1 - budget / initial)
+            verdict = sampler.fresh().saving(network, key, 1 - share)
     check = {"iteration": iteration, "budget_share": share, "measured_share": 1 - verdict.mean,
              "bound": verdict.bound, "rounds": verdict.rounds, "resolved": verdict.resolved,
              "meets": bool(verdict.meets), "others_busy": round(load.share, 3)}

@@ -20,7 +20,7 @@ from netadapt.pruning.groups import ChannelGroup, pruned_copy
 from netadapt.pruning.proposal import Proposal
 from netadapt.runs.config import NetAdaptConfig
 
-__all__ = ["reestimate_batchnorm", "screen", "recoveries", "to_fine_tune"]
+__all__ = ["reestimate_batchnorm", "train_batches", "screen", "recoveries", "to_fine_tune"]
 
 
 def reestimate_batchnorm(model: nn.Module, batches: list[torch.Tensor]) -> None:
@@ -39,17 +39,24 @@ def reestimate_batchnorm(model: nn.Module, batches: list[torch.Tensor]) -> None:
     model.eval()
 
 
-def screen(parent: nn.Module, groups: list[ChannelGroup], proposals: list[Proposal], task: Any,
-           settings: NetAdaptConfig, seed: int, device: torch.device, higher_is_better: bool) -> dict:
-    """Score each proposal without fine-tuning, after BatchNorm re-estimation on `settings.bn_batches` train
-    batches: proposal -> (signed val metric, seconds it took)."""
-    loader = DataLoader(task.dataset("train"), batch_size=settings.short_term.batch_size, shuffle=True,
+def train_batches(task: Any, batch_size: int, count: int, seed: int, device: torch.device | str = "cpu"
+                  ) -> list[torch.Tensor]:
+    """The inputs of the first `count` shuffled train batches drawn with `seed`: what BatchNorm is re-estimated on."""
+    loader = DataLoader(task.dataset("train"), batch_size=batch_size, shuffle=True,
                         generator=torch.Generator().manual_seed(seed))
     batches = []
     for rgb, _ in loader:
         batches.append(rgb.to(device))
-        if len(batches) >= settings.bn_batches:
+        if len(batches) >= count:
             break
+    return batches
+
+
+def screen(parent: nn.Module, groups: list[ChannelGroup], proposals: list[Proposal], task: Any,
+           settings: NetAdaptConfig, seed: int, device: torch.device, higher_is_better: bool) -> dict:
+    """Score each proposal without fine-tuning, after BatchNorm re-estimation on `settings.bn_batches` train
+    batches: proposal -> (signed val metric, seconds it took)."""
+    batches = train_batches(task, settings.short_term.batch_size, settings.bn_batches, seed, device)
     scores = {}
     for p in proposals:
         start = time.perf_counter()
