@@ -1,5 +1,5 @@
 """The fine-tune budget as an axis: test metric against long-term fine-tune steps for NetAdapt's final network and
-the baselines at its latency, one panel per run.
+the baselines at its latency, one panel per run (and per `--decide-at` iteration of a run).
 
 Reads head-to-head JSONs (`bench_head_to_head.py --deciding-only --steps N`, one per budget; `--steps 0` gives each
 network its BatchNorm re-estimated alone) and joins them per run directory: for each of NetAdapt's final network,
@@ -34,13 +34,16 @@ def points(paths: list[str], labels: dict[str, str]) -> dict[str, dict]:
         if data.get("benchmark") != "head_to_head":
             raise SystemExit(f"{path}: not a head-to-head JSON (benchmark: {data.get('benchmark')!r})")
         metric, steps = data["metric"], data["steps"]
-        label = labels.get(data["run_dir"], data["run_dir"])
-        run = runs.setdefault(label, {"run_dir": data["run_dir"], "metric": metric, "families": {}})
+        decided_by = data.get("decided_by", "NetAdapt final")
+        key = data["run_dir"] if decided_by == "NetAdapt final" else f"{data['run_dir']}@{decided_by.split()[-1]}"
+        label = labels.get(key, key)
+        run = runs.setdefault(label, {"run_dir": data["run_dir"], "decided_by": decided_by, "metric": metric,
+                                      "families": {}})
         for row in data["rows"]:
             if row["family"] == "reference":
                 run["reference"] = row[f"test_{metric}"]
                 continue
-            if row["family"] not in FAMILIES or not (row["name"] == "NetAdapt final" or "at NetAdapt" in row["name"]):
+            if row["family"] not in FAMILIES or not (row["name"] == decided_by or "at NetAdapt" in row["name"]):
                 continue
             series = run["families"].setdefault(row["family"], {})
             earlier = series.get(steps)
@@ -87,7 +90,8 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("jsons", nargs="+", help="head-to-head JSONs, one per fine-tune budget")
     parser.add_argument("--label", nargs=2, action="append", default=[], metavar=("RUN_DIR", "LABEL"),
-                        help="a panel's title for the JSONs of RUN_DIR (as they record it)")
+                        help="a panel's title for the JSONs of RUN_DIR (as they record it), or of RUN_DIR@ITER for "
+                             "those made with --decide-at ITER")
     parser.add_argument("--out", default="benchmarks/results/fine-tune-budget", help="folder for the JSON and figure")
     args = parser.parse_args()
     runs = points(args.jsons, dict(args.label))

@@ -10,8 +10,9 @@ on a quiet machine:
 - the published pruned FastDepth shape, when the run prunes that model;
 - NetAdapt's final network and its networks after the `--intermediate` iterations (seed 0 of the final network is
   the run's own final.pt when `--steps` and `--distill` give the run's long-term recipe);
-- the networks that decide the verdict, with `--seeds` seeds each: NetAdapt's final, and the uniform and global
-  L2 networks whose table-predicted latency matches it;
+- the networks that decide the verdict, with `--seeds` seeds each: NetAdapt's final (or its network after the
+  `--decide-at` iteration: the verdict at an intermediate depth of the same run), and the uniform and global L2
+  networks whose table-predicted latency matches it;
 - with `--reference-control`, the unpruned reference given the same fine-tune (one seed): what the fine-tune alone
   is worth, so that the metric lost by pruning is also read at equal training.
 
@@ -53,6 +54,7 @@ from netadapt.runs.config import load_config
 from netadapt.runs.rundir import read_rows
 
 PAPER_PRUNED = "experiments/fastdepth-paper-pruned.yaml"
+FINAL = "NetAdapt final"  # the row of the run's last iteration
 
 
 def paper_widths(model, example) -> dict[str, int] | None:
@@ -67,12 +69,28 @@ def paper_widths(model, example) -> dict[str, int] | None:
     return {g.name: by_label[g.name.split("+")[0]] for g in channel_groups(model, example)}
 
 
+def last_iteration(run_dir: Path) -> int:
+    return len(read_rows(Path(run_dir) / "history.csv")) - 1
+
+
+def deciding_iteration(run_dir: Path, decide_at: int | None) -> tuple[int, str]:
+    """The iteration whose NetAdapt network decides the verdict, and that network's row name: "NetAdapt final"
+    for the run's last iteration (the default), "NetAdapt iter N" for an earlier one."""
+    last = last_iteration(run_dir)
+    if decide_at is None or decide_at == last:
+        return last, FINAL
+    if not 0 <= decide_at < last:
+        raise SystemExit(f"--decide-at {decide_at}: the run has iterations 0-{last}")
+    return decide_at, f"NetAdapt iter {decide_at}"
+
+
 def candidates(run_dir: Path, cfg, reference, args) -> list[Candidate]:
     na = cfg.netadapt
     example = torch.zeros(1, 3, *cfg.input_size)
     table = create_oracle(cfg, "lut") if cfg.resource.table else create_oracle(cfg)
-    last = len(read_rows(run_dir / "history.csv")) - 1
-    final = netadapt_network(run_dir, reference, last, example)
+    last = last_iteration(run_dir)
+    decide, decided_by = deciding_iteration(run_dir, args.decide_at)
+    final = netadapt_network(run_dir, reference, decide, example)
     target = table.resource(final)
     out = [Candidate("reference", "reference", None, 1, reference)]
 
@@ -88,13 +106,13 @@ def candidates(run_dir: Path, cfg, reference, args) -> list[Candidate]:
     out.append(Candidate(f"uniform x{s:.3f} (at NetAdapt's latency)", "uniform", s, args.seeds, model))
     k, model = largest_fitting(global_l2, table.resource, target, 0.05, 1.0)
     out.append(Candidate(f"global L2 keep {k:.1%} (at NetAdapt's latency)", "global_l2", k, args.seeds, model))
-    out.append(Candidate("NetAdapt final", "netadapt", float(last), args.netadapt_seeds or args.seeds, final))
+    out.append(Candidate(decided_by, "netadapt", float(decide), args.netadapt_seeds or args.seeds, final))
     if args.reference_control:
         out.append(Candidate("reference, same fine-tune", "reference_ft", None, 1, reference))
     if args.deciding_only:  # the curves' networks are not built: the last checkpoint alone is needed
         return out
     for it in args.intermediate:
-        if it < last:
+        if it < last and it != decide:
             out.append(Candidate(f"NetAdapt iter {it}", "netadapt", float(it), 1,
                                  netadapt_network(run_dir, reference, it, example)))
     for s in args.uniform:
@@ -183,20 +201,20 @@ def _check_lines(checks: dict[str, bool]) -> list[str]:
     return [f"  {name}: {'met' if ok else 'MISSED'}" for name, ok in checks.items()]
 
 
-def is_deciding(c: Candidate) -> bool:
+def is_deciding(c: Candidate, decided_by: str = FINAL) -> bool:
     """Whether the candidate is one of the networks that decide the verdict."""
-    return c.name == "NetAdapt final" or c.name.endswith("(at NetAdapt's latency)")
+    return c.name == decided_by or c.name.endswith("(at NetAdapt's latency)")
 
 
-def verdict(rows: list[dict], metric: str) -> dict:
+def verdict(rows: list[dict], metric: str, decided_by: str = FINAL) -> dict:
     """The issue's targets, each met or missed: speedup and metric lost against the reference, and the margin
     over the best baseline at NetAdapt's latency against twice the larger seed spread. The margin is taken two
     ways: against the baseline networks brought to NetAdapt's table-predicted latency (they measure a little
     faster or slower), and against each baseline curve read at NetAdapt's measured latency."""
     by_name = {r["name"]: r for r in rows}
-    if "NetAdapt final" not in by_name:  # --families without netadapt: the scores alone, for a later call to join
-        return {"checks": {}, "lines": ["no verdict: NetAdapt's final network is not among these networks"]}
-    ref, final = by_name["reference"], by_name["NetAdapt final"]
+    if decided_by not in by_name:  # --families without netadapt: the scores alone, for a later call to join
+        return {"checks": {}, "lines": [f"no verdict: {decided_by} is not among these networks"]}
+    ref, final = by_name["reference"], by_name[decided_by]
     at_latency = [r for r in rows if r["name"].endswith("(at NetAdapt's latency)")]
     speedup = ref["latency_ms"] / final["latency_ms"]
     lost = ref[f"test_{metric}"] - final[f"test_{metric}"]
@@ -221,7 +239,7 @@ def verdict(rows: list[dict], metric: str) -> dict:
     if curve_margin is not None:
         lines.append(f"at NetAdapt's measured {final['latency_ms']:.2f} ms the curves read "
                      + _reading(curves, curve_margin))
-    others = against_curves(rows, metric)
+    others = against_curves(rows, metric, decided_by)
     for name, o in others.items():
         lines.append(f"{name} at {o['latency_ms']:.2f} ms: "
                      + (_reading(o["curves"], o["margin"]) if o["margin"] is not None else "outside both curves"))
@@ -231,12 +249,12 @@ def verdict(rows: list[dict], metric: str) -> dict:
             "checks": checks, "lines": lines}
 
 
-def against_curves(rows: list[dict], metric: str) -> dict[str, dict]:
+def against_curves(rows: list[dict], metric: str, decided_by: str = FINAL) -> dict[str, dict]:
     """NetAdapt's intermediate networks and the published shape, each against the baseline curves read at its own
     measured latency: where along the way the search's networks stand."""
     out = {}
     for r in rows:
-        if r["family"] not in ("netadapt", "published") or r["name"] == "NetAdapt final":
+        if r["family"] not in ("netadapt", "published") or r["name"] == decided_by:
             continue
         curves, margin = read_curves(rows, r, metric)
         out[r["name"]] = {"latency_ms": r["latency_ms"], "curves": curves, "margin": margin}
@@ -302,6 +320,9 @@ def main() -> None:
     parser.add_argument("--keep", type=float, nargs="*", default=[0.9, 0.8, 0.7, 0.6, 0.5],
                         help="keep ratios of the global L2 curve (none: no curve)")
     parser.add_argument("--intermediate", type=int, nargs="*", default=[9, 19, 29])
+    parser.add_argument("--decide-at", type=int, default=None, metavar="ITER",
+                        help="NetAdapt's network after this iteration decides the verdict, with the baselines at its "
+                             "table latency (default: the final)")
     parser.add_argument("--repeats", type=int, default=100, help="timed ONNX Runtime calls per model, over all rounds")
     parser.add_argument("--rounds", type=int, default=5)
     parser.add_argument("--max-wait", type=float, default=1800.0, help="seconds to wait for a quiet machine")
@@ -348,12 +369,13 @@ def main() -> None:
         retime(args, reference, example, metric, cfg.resource.threads, out)
         return
     rows, models = [], []
+    decided_by = deciding_iteration(run_dir, args.decide_at)[1]
     todo = candidates(run_dir, cfg, reference, args)
     if args.deciding_only:
         todo = [c for c in todo if c.family in ("reference", "reference_ft")
-                or (is_deciding(c) and c.family in args.families)]
+                or (is_deciding(c, decided_by) and c.family in args.families)]
     else:
-        todo = [c for c in todo if c.family in ("reference", "reference_ft") or is_deciding(c)
+        todo = [c for c in todo if c.family in ("reference", "reference_ft") or is_deciding(c, decided_by)
                 or c.family in args.families]
     earlier = _earlier_rows(args.reuse_scores or [], args.steps, args.test_samples, recipe.distill)
     for c in todo:
@@ -398,13 +420,13 @@ def main() -> None:
     print(f"{'group':<22}" + "".join(f"{r['name'][:14]:>16}" for r in rows))
     for g in groups:
         print(f"{g:<22}" + "".join(f"{r['widths'].get(g, '-'):>16}" for r in rows))
-    result = verdict(rows, metric)
+    result = verdict(rows, metric, decided_by)
     for line in result["lines"]:
         print(line)
     name = "head-to-head-deciding" if args.deciding_only else "head-to-head"
     write_json_atomic(out / f"{name}.json", {
         "benchmark": "head_to_head", "run_dir": str(run_dir), "config": cfg.name, "steps": args.steps,
-        "distill": recipe.distill,
+        "distill": recipe.distill, "decided_by": decided_by,
         "test_samples": args.test_samples, "metric": metric, "waited_for_quiet_s": waited,
         "date": time.strftime("%Y-%m-%d"), "deciding_only": args.deciding_only, "rows": rows, "verdict": result})
     plot(rows, metric, out / f"{name}.png")
@@ -429,7 +451,7 @@ def retime(args, reference, example, metric: str, threads: int, out: Path) -> No
         row["latency_sittings_ms"] = [s[i] for s in sittings]
         row["latency_ms"] = statistics.median(row["latency_sittings_ms"])
         row["speedup_sittings"] = [s[0] / s[i] for s in sittings]
-    result = verdict(rows, metric)
+    result = verdict(rows, metric, earlier.get("decided_by", FINAL))
     for line in result["lines"]:
         print(line)
     name = Path(args.retime).stem + "-retimed"

@@ -105,6 +105,23 @@ def test_verdict_reads_the_curves_at_the_final_and_at_every_other_searched_netwo
     assert "published pruned shape at 10.00 ms: outside both curves" in result["lines"]
 
 
+def test_an_intermediate_network_can_decide_the_verdict_and_leaves_the_others_against_the_curves(bench):
+    rows = [r if r["name"] != "NetAdapt final" else {**r, "name": "NetAdapt iter 30"} for r in ROWS]
+    assert bench.verdict(rows, "delta1")["lines"] == ["no verdict: NetAdapt final is not among these networks"]
+    result = bench.verdict(rows, "delta1", "NetAdapt iter 30")
+    assert result["margin"] == pytest.approx(0.855 - 0.86)
+    assert list(result["others_against_curves"]) == ["NetAdapt iter 19", "published pruned shape"]
+
+
+def test_the_deciding_iteration_is_the_final_unless_an_earlier_one_is_named(bench, tmp_path):
+    (tmp_path / "history.csv").write_text("iteration,resource\n0,9.0\n1,8.0\n2,7.0\n")
+    assert bench.deciding_iteration(tmp_path, None) == (2, "NetAdapt final")
+    assert bench.deciding_iteration(tmp_path, 2) == (2, "NetAdapt final")
+    assert bench.deciding_iteration(tmp_path, 1) == (1, "NetAdapt iter 1")
+    with pytest.raises(SystemExit, match="^--decide-at 3: the run has iterations 0-2$"):
+        bench.deciding_iteration(tmp_path, 3)
+
+
 def test_the_published_shape_is_reused_by_its_recorded_widths(bench):
     import torch
 
@@ -154,16 +171,18 @@ def test_a_budget_of_zero_steps_re_estimates_batchnorm_and_leaves_the_weights(tm
     assert list(tmp_path.iterdir()) == []  # nothing kept: it takes seconds
 
 
-def _h2h(path, steps, netadapt, uniform, seeds=1):
+def _h2h(path, steps, netadapt, uniform, seeds=1, decided_by=None):
     import json
     rows = [{"name": "reference", "family": "reference", "seeds": 1, "test_delta1": 0.877, "test_delta1_sd": 0.0},
             {"name": "uniform x0.578 (at NetAdapt's latency)", "family": "uniform", "seeds": seeds,
              "test_delta1": uniform, "test_delta1_sd": 0.001 if seeds > 1 else 0.0, "latency_ms": 6.2},
             {"name": "uniform x0.70", "family": "uniform", "seeds": 1, "test_delta1": 0.9, "test_delta1_sd": 0.0},
-            {"name": "NetAdapt final", "family": "netadapt", "seeds": 1, "test_delta1": netadapt,
+            {"name": decided_by or "NetAdapt final", "family": "netadapt", "seeds": 1, "test_delta1": netadapt,
              "test_delta1_sd": 0.0, "latency_ms": 6.4}]
-    path.write_text(json.dumps({"benchmark": "head_to_head", "run_dir": "runs/r2x", "metric": "delta1",
-                                "steps": steps, "rows": rows}))
+    if decided_by:  # a run's other iterations are in its JSON too, but not on its budget axis
+        rows.append({**rows[-1], "name": "NetAdapt iter 3", "test_delta1": 0.5})
+    data = {"benchmark": "head_to_head", "run_dir": "runs/r2x", "metric": "delta1", "steps": steps, "rows": rows}
+    path.write_text(json.dumps(data if decided_by is None else {**data, "decided_by": decided_by}))
     return str(path)
 
 
@@ -183,6 +202,12 @@ def test_the_budget_axis_joins_the_deciding_networks_by_steps_and_keeps_the_most
     with pytest.raises(SystemExit, match="not a head-to-head JSON"):
         (tmp_path / "x.json").write_text('{"benchmark": "ship_bracket"}')
         budget.points([str(tmp_path / "x.json")], {})
+    # A JSON decided at an intermediate iteration is a panel of its own, named RUN_DIR@ITER.
+    at = _h2h(tmp_path / "d.json", 0, 0.70, 0.30, decided_by="NetAdapt iter 7")
+    runs = budget.points(paths + [at], {"runs/r2x": "2x", "runs/r2x@7": "2x, iteration 7"})
+    assert list(runs) == ["2x", "2x, iteration 7"]
+    assert [(p["steps"], p["mean"]) for p in runs["2x, iteration 7"]["families"]["netadapt"]] == [(0, 0.70)]
+    assert runs["2x"]["families"] == run["families"]
 
 
 def _retimed(path, steps, rows, host="AMD EPYC (25/1/1; avx2), 2 cores"):

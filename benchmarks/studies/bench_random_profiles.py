@@ -60,6 +60,8 @@ def random_factors(names: list[str], index: int, spread: float) -> dict[str, flo
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("run_dir", help="a finished run with its checkpoints/ (the target latency is its final's)")
+    parser.add_argument("--decide-at", type=int, default=None, metavar="ITER",
+                        help="the target latency is NetAdapt's network's after this iteration (as in --against)")
     parser.add_argument("--profiles", type=int, default=4)
     parser.add_argument("--spread", type=float, default=0.5, help="standard deviation of the log keep factors")
     parser.add_argument("--steps", type=int, default=1500, help="long-term fine-tune steps, as in --against")
@@ -82,7 +84,11 @@ def main() -> None:
     table = create_oracle(cfg, "lut")
     example = torch.zeros(1, 3, *cfg.input_size)
     last = len(read_rows(run_dir / "history.csv")) - 1
-    target = table.resource(netadapt_network(run_dir, reference, last, example))
+    at = last if args.decide_at is None else args.decide_at
+    if earlier.get("decided_by", "NetAdapt final") != ("NetAdapt final" if at == last else f"NetAdapt iter {at}"):
+        raise SystemExit(f"--against {args.against}: decided by {earlier.get('decided_by', 'NetAdapt final')}, "
+                         f"not at --decide-at {args.decide_at}")
+    target = table.resource(netadapt_network(run_dir, reference, at, example))
     groups = channel_groups(reference, example)
 
     rows = list(earlier["rows"])
