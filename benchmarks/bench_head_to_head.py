@@ -129,8 +129,9 @@ def candidates(run_dir: Path, cfg, reference, args) -> list[Candidate]:
 def _same_network(c: Candidate, widths: list[int], row: dict, reference, example, na) -> bool:
     """Whether an earlier row's network has the candidate's `widths`: a baseline rebuilt from its knob, NetAdapt's,
     the published shape's and the reference's by their recorded widths (the caller has checked that the row is of
-    this run, or of this reference)."""
-    if row["family"] != c.family or row["name"] != c.name and c.family not in ("uniform", "global_l2"):
+    this run, or of this reference). NetAdapt's rows match by widths alone, whatever their name: a run's iterations
+    all differ in widths, and its final is "NetAdapt iter N" in a JSON decided at an earlier iteration."""
+    if row["family"] != c.family or row["name"] != c.name and c.family not in ("uniform", "global_l2", "netadapt"):
         return False
     if c.family in ("netadapt", "reference_ft", "published"):
         return widths == list(row["widths"].values())

@@ -131,6 +131,10 @@ def test_the_published_shape_is_reused_by_its_recorded_widths(bench):
     assert bench._same_network(published, [16, 16], recorded, None, None, None)
     assert not bench._same_network(published, [16, 24], recorded, None, None, None)
     assert not bench._same_network(published, [16, 16], {**recorded, "family": "netadapt"}, None, None, None)
+    final = bench.Candidate("NetAdapt iter 49", "netadapt", 49.0, 1, torch.nn.Identity())
+    as_final = {**recorded, "name": "NetAdapt final", "family": "netadapt", "knob": 49.0}
+    assert bench._same_network(final, [16, 16], as_final, None, None, None)  # the run's last, however it was named
+    assert not bench._same_network(final, [16, 24], as_final, None, None, None)
 
 
 class _Scenes(torch.utils.data.Dataset):
