@@ -20,7 +20,7 @@ from pathlib import Path
 
 from netadapt.io import atomic_path, write_json_atomic
 
-FAMILIES = {"netadapt": ("D-", "C0", "NetAdapt's final network (after its path's short-term steps)"),
+FAMILIES = {"netadapt": ("D-", "C0", "NetAdapt's network (after its path's short-term steps)"),
             "uniform": ("o-", "C1", "uniform width scaling at its table latency"),
             "global_l2": ("s-", "C2", "global L2, one shot, at its table latency")}
 

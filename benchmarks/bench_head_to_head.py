@@ -111,8 +111,8 @@ def candidates(run_dir: Path, cfg, reference, args) -> list[Candidate]:
         out.append(Candidate("reference, same fine-tune", "reference_ft", None, 1, reference))
     if args.deciding_only:  # the curves' networks are not built: the last checkpoint alone is needed
         return out
-    for it in args.intermediate:
-        if it < last and it != decide:
+    for it in args.intermediate:  # the final among them when an earlier iteration decides
+        if it <= last and it != decide:
             out.append(Candidate(f"NetAdapt iter {it}", "netadapt", float(it), 1,
                                  netadapt_network(run_dir, reference, it, example)))
     for s in args.uniform:
