@@ -84,6 +84,12 @@ def deciding_iteration(run_dir: Path, decide_at: int | None) -> tuple[int, str]:
     return decide_at, f"NetAdapt iter {decide_at}"
 
 
+def intermediate_iterations(requested: list[int], last: int, decide: int) -> list[int]:
+    """The requested iterations the run has, less the deciding one: the final among them when an earlier iteration
+    decides."""
+    return [it for it in requested if it <= last and it != decide]
+
+
 def candidates(run_dir: Path, cfg, reference, args) -> list[Candidate]:
     na = cfg.netadapt
     example = torch.zeros(1, 3, *cfg.input_size)
@@ -111,10 +117,9 @@ def candidates(run_dir: Path, cfg, reference, args) -> list[Candidate]:
         out.append(Candidate("reference, same fine-tune", "reference_ft", None, 1, reference))
     if args.deciding_only:  # the curves' networks are not built: the last checkpoint alone is needed
         return out
-    for it in args.intermediate:  # the final among them when an earlier iteration decides
-        if it <= last and it != decide:
-            out.append(Candidate(f"NetAdapt iter {it}", "netadapt", float(it), 1,
-                                 netadapt_network(run_dir, reference, it, example)))
+    for it in intermediate_iterations(args.intermediate, last, decide):
+        out.append(Candidate(f"NetAdapt iter {it}", "netadapt", float(it), 1,
+                             netadapt_network(run_dir, reference, it, example)))
     for s in args.uniform:
         out.append(Candidate(f"uniform x{s:.2f}", "uniform", s, 1, uniform(s)))
     for k in args.keep:

@@ -122,6 +122,11 @@ def test_the_deciding_iteration_is_the_final_unless_an_earlier_one_is_named(benc
         bench.deciding_iteration(tmp_path, 3)
 
 
+def test_the_final_is_an_intermediate_network_when_an_earlier_iteration_decides(bench):
+    assert bench.intermediate_iterations([49, 36, 32, 60], last=49, decide=36) == [49, 32]
+    assert bench.intermediate_iterations([49, 36, 32], last=49, decide=49) == [36, 32]
+
+
 def test_the_published_shape_is_reused_by_its_recorded_widths(bench):
     import torch
 
