@@ -47,14 +47,14 @@ from netadapt.oracles import create_oracle
 from netadapt.oracles.latency import LatencyOracle
 from netadapt.plugins.tasks import create_task
 from netadapt.pruning.baselines import global_l2_pruned, largest_fitting
-from netadapt.pruning.comparison import Candidate, fine_tuned, netadapt_network
+from netadapt.pruning.comparison import FINAL_NAME, Candidate, fine_tuned, netadapt_name, netadapt_network
 from netadapt.pruning.groups import channel_groups, pruned_to_widths
 from netadapt.pruning.uniform import uniformly_pruned
 from netadapt.runs.config import load_config
 from netadapt.runs.rundir import read_rows
 
 PAPER_PRUNED = "experiments/fastdepth-paper-pruned.yaml"
-FINAL = "NetAdapt final"  # the row of the run's last iteration
+FINAL = FINAL_NAME  # the row of the run's last iteration
 
 
 def paper_widths(model, example) -> dict[str, int] | None:
@@ -77,11 +77,10 @@ def deciding_iteration(run_dir: Path, decide_at: int | None) -> tuple[int, str]:
     """The iteration whose NetAdapt network decides the verdict, and that network's row name: "NetAdapt final"
     for the run's last iteration (the default), "NetAdapt iter N" for an earlier one."""
     last = last_iteration(run_dir)
-    if decide_at is None or decide_at == last:
-        return last, FINAL
-    if not 0 <= decide_at < last:
+    decide = last if decide_at is None else decide_at
+    if not 0 <= decide <= last:
         raise SystemExit(f"--decide-at {decide_at}: the run has iterations 0-{last}")
-    return decide_at, f"NetAdapt iter {decide_at}"
+    return decide, netadapt_name(decide, last)
 
 
 def intermediate_iterations(requested: list[int], last: int, decide: int) -> list[int]:

@@ -35,7 +35,7 @@ from netadapt.io import write_json_atomic
 from netadapt.oracles import create_oracle
 from netadapt.plugins.tasks import create_task
 from netadapt.pruning.baselines import largest_fitting
-from netadapt.pruning.comparison import Candidate, fine_tuned, netadapt_network
+from netadapt.pruning.comparison import FINAL_NAME, Candidate, fine_tuned, netadapt_name, netadapt_network
 from netadapt.pruning.groups import channel_groups, pruned_to_widths
 from netadapt.pruning.uniform import uniform_widths
 from netadapt.runs.rundir import read_rows
@@ -85,9 +85,9 @@ def main() -> None:
     example = torch.zeros(1, 3, *cfg.input_size)
     last = len(read_rows(run_dir / "history.csv")) - 1
     at = last if args.decide_at is None else args.decide_at
-    if earlier.get("decided_by", "NetAdapt final") != ("NetAdapt final" if at == last else f"NetAdapt iter {at}"):
-        raise SystemExit(f"--against {args.against}: decided by {earlier.get('decided_by', 'NetAdapt final')}, "
-                         f"not at --decide-at {args.decide_at}")
+    decided_by = earlier.get("decided_by", FINAL_NAME)
+    if decided_by != netadapt_name(at, last):
+        raise SystemExit(f"--against {args.against}: decided by {decided_by}, not at --decide-at {args.decide_at}")
     target = table.resource(netadapt_network(run_dir, reference, at, example))
     groups = channel_groups(reference, example)
 

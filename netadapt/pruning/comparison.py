@@ -18,9 +18,11 @@ from netadapt.pruning.restore import restore_pruned
 from netadapt.pruning.screening import reestimate_batchnorm, train_batches
 from netadapt.runs.checkpoint import read_checkpoint
 
-__all__ = ["BN_ONLY_BATCHES", "Candidate", "batchnorm_only", "fine_tuned", "iteration_network", "netadapt_network"]
+__all__ = ["BN_ONLY_BATCHES", "Candidate", "FINAL_NAME", "batchnorm_only", "fine_tuned", "iteration_network",
+           "netadapt_name", "netadapt_network"]
 
 BN_ONLY_BATCHES = 32  # train batches a network given no fine-tune (0 steps) re-estimates its BatchNorm on
+FINAL_NAME = "NetAdapt final"  # the candidate of a run's last iteration
 
 
 @dataclasses.dataclass(frozen=True)
@@ -41,6 +43,12 @@ def iteration_network(checkpoints: Path, reference: nn.Module, iteration: int, e
     model = restore_pruned(reference, payload["extra"]["prune_history"], example)
     model.load_state_dict(payload["state_dict"])
     return model
+
+
+def netadapt_name(iteration: int, last: int) -> str:
+    """The candidate name of a run's network after `iteration`, when it decides a comparison: FINAL_NAME for the
+    run's `last` iteration, "NetAdapt iter N" for an earlier one."""
+    return FINAL_NAME if iteration == last else f"NetAdapt iter {iteration}"
 
 
 def netadapt_network(run_dir: Path, reference: nn.Module, iteration: int, example: torch.Tensor) -> nn.Module:
@@ -67,7 +75,7 @@ def fine_tuned(work: Path, c: Candidate, seed: int, cfg: Any, task: Any, referen
         return model
     if recipe.steps == 0:
         return batchnorm_only(model, task, recipe.batch_size, cfg.seed + 1 + 1000 * seed)
-    if (c.name == "NetAdapt final" and seed == 0 and recipe == cfg.netadapt.long_term and run_dir is not None
+    if (c.name == FINAL_NAME and seed == 0 and recipe == cfg.netadapt.long_term and run_dir is not None
             and (Path(run_dir) / "final.pt").is_file()):
         model.load_state_dict(read_checkpoint(Path(run_dir) / "final.pt")["state_dict"])
         print(f"{c.name} s0: the run's own long-term fine-tune ({recipe.steps} steps, the same recipe and seed), "
