@@ -25,17 +25,34 @@ FAMILIES = {"netadapt": ("D-", "C0", "NetAdapt's network (after its path's short
             "global_l2": ("s-", "C2", "global L2, one shot, at its table latency")}
 
 
+def panel_key(run_dir: str, decided_by: str = "NetAdapt final") -> str:
+    """A panel is one run directory, named by its last component so that JSONs recorded with another parent
+    folder (another machine, a restored copy) join it; `@ITER` for a verdict decided at iteration ITER."""
+    name = Path(run_dir).name
+    return name if decided_by == "NetAdapt final" else f"{name}@{decided_by.split()[-1]}"
+
+
+def label_keys(labels: dict[str, str]) -> dict[str, str]:
+    """`--label RUN_DIR[@ITER] LABEL` pairs keyed as `panel_key` keys panels."""
+    keyed = {}
+    for given, label in labels.items():
+        run_dir, _, iteration = given.partition("@")
+        keyed[panel_key(run_dir, f"NetAdapt iter {iteration}" if iteration else "NetAdapt final")] = label
+    return keyed
+
+
 def points(paths: list[str], labels: dict[str, str]) -> dict[str, dict]:
     """run label -> {"run_dir", "reference", family -> [{steps, mean, sd, seeds, latency_ms, name}]}, from the
     deciding rows of every JSON; a network measured at the same steps in two JSONs keeps the one with more seeds."""
     runs: dict[str, dict] = {}
+    labels = label_keys(labels)
     for path in paths:
         data = json.loads(Path(path).read_text())
         if data.get("benchmark") != "head_to_head":
             raise SystemExit(f"{path}: not a head-to-head JSON (benchmark: {data.get('benchmark')!r})")
         metric, steps = data["metric"], data["steps"]
         decided_by = data.get("decided_by", "NetAdapt final")
-        key = data["run_dir"] if decided_by == "NetAdapt final" else f"{data['run_dir']}@{decided_by.split()[-1]}"
+        key = panel_key(data["run_dir"], decided_by)
         label = labels.get(key, key)
         run = runs.setdefault(label, {"run_dir": data["run_dir"], "decided_by": decided_by, "metric": metric,
                                       "families": {}})
@@ -90,8 +107,8 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("jsons", nargs="+", help="head-to-head JSONs, one per fine-tune budget")
     parser.add_argument("--label", nargs=2, action="append", default=[], metavar=("RUN_DIR", "LABEL"),
-                        help="a panel's title for the JSONs of RUN_DIR (as they record it), or of RUN_DIR@ITER for "
-                             "those made with --decide-at ITER")
+                        help="a panel's title for the JSONs of RUN_DIR (matched by the folder's name, wherever the "
+                             "JSONs recorded it), or of RUN_DIR@ITER for those made with --decide-at ITER")
     parser.add_argument("--out", default="benchmarks/results/fine-tune-budget", help="folder for the JSON and figure")
     args = parser.parse_args()
     runs = points(args.jsons, dict(args.label))

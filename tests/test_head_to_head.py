@@ -180,7 +180,7 @@ def test_a_budget_of_zero_steps_re_estimates_batchnorm_and_leaves_the_weights(tm
     assert list(tmp_path.iterdir()) == []  # nothing kept: it takes seconds
 
 
-def _h2h(path, steps, netadapt, uniform, seeds=1, decided_by=None):
+def _h2h(path, steps, netadapt, uniform, seeds=1, decided_by=None, run_dir="runs/r2x"):
     import json
     rows = [{"name": "reference", "family": "reference", "seeds": 1, "test_delta1": 0.877, "test_delta1_sd": 0.0},
             {"name": "uniform x0.578 (at NetAdapt's latency)", "family": "uniform", "seeds": seeds,
@@ -190,7 +190,7 @@ def _h2h(path, steps, netadapt, uniform, seeds=1, decided_by=None):
              "test_delta1_sd": 0.0, "latency_ms": 6.4}]
     if decided_by:  # a run's other iterations are in its JSON too, but not on its budget axis
         rows.append({**rows[-1], "name": "NetAdapt iter 3", "test_delta1": 0.5})
-    data = {"benchmark": "head_to_head", "run_dir": "runs/r2x", "metric": "delta1", "steps": steps, "rows": rows}
+    data = {"benchmark": "head_to_head", "run_dir": run_dir, "metric": "delta1", "steps": steps, "rows": rows}
     path.write_text(json.dumps(data if decided_by is None else {**data, "decided_by": decided_by}))
     return str(path)
 
@@ -217,6 +217,11 @@ def test_the_budget_axis_joins_the_deciding_networks_by_steps_and_keeps_the_most
     assert list(runs) == ["2x", "2x, iteration 7"]
     assert [(p["steps"], p["mean"]) for p in runs["2x, iteration 7"]["families"]["netadapt"]] == [(0, 0.70)]
     assert runs["2x"]["families"] == run["families"]
+    # A JSON that recorded the same run directory under another parent folder joins its panel.
+    elsewhere = _h2h(tmp_path / "e.json", 6000, 0.86, 0.864, run_dir="/data/hosts/epyc/runs/r2x")
+    runs = budget.points(paths + [elsewhere], {"runs/r2x": "2x"})
+    assert list(runs) == ["2x"]
+    assert [p["steps"] for p in runs["2x"]["families"]["netadapt"]] == [0, 1500, 6000]
 
 
 def _retimed(path, steps, rows, host="AMD EPYC (25/1/1; avx2), 2 cores"):
