@@ -352,12 +352,21 @@ def main() -> None:
                              "recorded widths, time them again in --sittings interleaved sittings, keep their scores, "
                              "and give the verdict on the median latency over sittings (writes NAME-retimed.json)")
     parser.add_argument("--sittings", type=int, default=5, help="with --retime: how many timing sittings")
+    parser.add_argument("--rescore", default=None, metavar="JSON",
+                        help="fine-tune and time nothing: give each row of an earlier head-to-head JSON (retimed or "
+                             "not) the test scores of the --reuse-scores JSON holding more seeds of the same network "
+                             "(the same family and widths; NetAdapt's only from the same run), keep its timings, and "
+                             "give the verdict again (writes NAME-rescored.json)")
     parser.add_argument("--work", default="runs/head-to-head",
                         help="folder for the fine-tuned networks: a second call reads the finished ones back and "
                              "continues an unfinished one from its state, saved every 500 steps")
     parser.add_argument("--out", default="benchmarks/results/head-to-head", help="folder for the JSON and figure")
     args = parser.parse_args()
     run_dir, work, out = Path(args.run_dir), Path(args.work), Path(args.out)
+    if args.rescore:
+        out.mkdir(parents=True, exist_ok=True)
+        rescore(args.rescore, args.reuse_scores, out)
+        return
     work.mkdir(parents=True, exist_ok=True)
     out.mkdir(parents=True, exist_ok=True)
     cfg, _, reference, _ = load_run_models(run_dir)
@@ -467,6 +476,52 @@ def retime(args, reference, example, metric: str, threads: int, out: Path) -> No
                                              "waited_for_quiet_s": waited, "date": time.strftime("%Y-%m-%d"),
                                              "rows": rows, "verdict": result})
     plot(rows, metric, out / f"{name}.png")
+
+
+def rescored_rows(data: dict, earlier: list[tuple[str, dict, dict]]) -> list[dict]:
+    """The rows of a head-to-head JSON, each with the test scores of the earlier row that holds the most seeds of
+    the same network, if more than its own: the same family and widths (the reference's check has been made), and
+    for NetAdapt's networks the same run, since their weights start from its checkpoints. Timings are untouched."""
+    rows = []
+    for row in data["rows"]:
+        best = None
+        for path, other_data, other in earlier:
+            if row["family"] == "reference" or other["family"] != row["family"] or other["widths"] != row["widths"]:
+                continue
+            if row["family"] == "netadapt" and Path(other_data["run_dir"]).resolve() != Path(data["run_dir"]).resolve():
+                continue
+            if other["seeds"] > (best[1]["seeds"] if best else row["seeds"]):
+                best = (path, other)
+        if best is None:
+            rows.append(row)
+            continue
+        path, other = best
+        scores = {k: v for k, v in other.items() if k.startswith("test_")}
+        rows.append({**{k: v for k, v in row.items() if not k.startswith("test_")}, **scores,
+                     "seeds": other["seeds"], "scores_reused_from": path, "seeds_reused": other["seeds"]})
+        print(f"{row['name']}: {row['seeds']} -> {other['seeds']} seeds' test scores, from {path}")
+    return rows
+
+
+def rescore(path: str, reuse: list[str] | None, out: Path) -> None:
+    """An earlier head-to-head JSON given the scores of later seeds of its networks, its timings kept: the seeds
+    change no network's widths, so its sittings still time the same networks."""
+    if not reuse:
+        raise SystemExit("--rescore needs --reuse-scores: the JSONs whose seeds the rows should take")
+    data = json.loads(Path(path).read_text())
+    if data.get("benchmark") != "head_to_head":
+        raise SystemExit(f"--rescore {path}: not a head-to-head JSON (benchmark: {data.get('benchmark')!r})")
+    metric = data["metric"]
+    earlier = _earlier_rows(reuse, data["steps"], data["test_samples"], data.get("distill", 0.0))
+    _check_same_reference(earlier, next(r for r in data["rows"] if r["family"] == "reference"), metric)
+    rows = rescored_rows(data, earlier)
+    result = verdict(rows, metric, data.get("decided_by", FINAL))
+    for line in result["lines"]:
+        print(line)
+    name = Path(path).stem + "-rescored"
+    write_json_atomic(out / f"{name}.json", {**data, "rescored_from": path, "rows": rows, "verdict": result})
+    plot(rows, metric, out / f"{name}.png")
+    print(f"wrote {out / f'{name}.json'}")
 
 
 if __name__ == "__main__":

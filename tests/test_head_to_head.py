@@ -259,3 +259,41 @@ def test_the_pareto_picture_reads_median_speedups_keeps_a_network_once_and_refus
                  host="Intel Xeon")
     with pytest.raises(SystemExit, match="the JSONs differ in host"):
         pareto.points([a, d])
+
+
+def _scored(name, family, widths, seeds, delta1, **extra):
+    return {"name": name, "family": family, "knob": None, "widths": widths, "seeds": seeds,
+            "test_delta1": delta1, "test_delta1_sd": 0.002 if seeds > 1 else 0.0,
+            "test_delta1_seeds": [delta1] * seeds, **extra}
+
+
+def test_rescoring_takes_more_seeds_of_the_same_network_and_keeps_the_timings(bench, tmp_path):
+    import json
+    timed = {"latency_ms": 3.0, "speedup_sittings": [3.2, 3.4, 3.3]}
+    rows = [_scored("reference", "reference", {"a": 8, "b": 8}, 1, 0.877, latency_ms=10.0, speedup_sittings=[1.0]),
+            _scored("NetAdapt iter 49", "netadapt", {"a": 2, "b": 4}, 1, 0.72, **timed),
+            _scored("uniform x0.406 (at NetAdapt's latency)", "uniform", {"a": 3, "b": 3}, 1, 0.70, **timed)]
+    base = {"benchmark": "head_to_head", "run_dir": "runs/r4x", "metric": "delta1", "steps": 1500,
+            "test_samples": 1000, "distill": 0.0, "decided_by": "NetAdapt iter 36"}
+    (tmp_path / "timed.json").write_text(json.dumps({**base, "rows": rows}))
+    same_run = [rows[0], _scored("NetAdapt final", "netadapt", {"a": 2, "b": 4}, 3, 0.73),
+                _scored("uniform x0.406 (at NetAdapt's latency)", "uniform", {"a": 3, "b": 2}, 3, 0.9)]
+    (tmp_path / "seeds.json").write_text(json.dumps({**base, "rows": same_run}))
+    other_run = [rows[0], _scored("NetAdapt final", "netadapt", {"a": 2, "b": 4}, 5, 0.1)]
+    (tmp_path / "other.json").write_text(json.dumps({**base, "run_dir": "runs/elsewhere", "rows": other_run}))
+    bench.rescore(str(tmp_path / "timed.json"), [str(tmp_path / "seeds.json"), str(tmp_path / "other.json")], tmp_path)
+    out = json.loads((tmp_path / "timed-rescored.json").read_text())
+    final, uniform = out["rows"][1], out["rows"][2]
+    # The final takes its own run's 3 seeds (another run's 5 start from other weights), under its own name.
+    assert (final["name"], final["seeds"], final["test_delta1"]) == ("NetAdapt iter 49", 3, 0.73)
+    assert final["speedup_sittings"] == [3.2, 3.4, 3.3] and final["scores_reused_from"] == str(tmp_path / "seeds.json")
+    # The uniform row of other widths is another network: the row keeps its one seed.
+    assert (uniform["seeds"], uniform["test_delta1"]) == (1, 0.70)
+    assert out["rescored_from"] == str(tmp_path / "timed.json")
+    needs = "^--rescore needs --reuse-scores: the JSONs whose seeds the rows should take$"
+    with pytest.raises(SystemExit, match=needs):
+        bench.rescore(str(tmp_path / "timed.json"), None, tmp_path)
+    with pytest.raises(SystemExit, match="its reference scores test delta1 0.500000, this one 0.877000"):
+        (tmp_path / "another.json").write_text(json.dumps({**base, "rows": [
+            {**rows[0], "test_delta1": 0.5}]}))
+        bench.rescore(str(tmp_path / "timed.json"), [str(tmp_path / "another.json")], tmp_path)
