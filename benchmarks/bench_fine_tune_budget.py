@@ -1,5 +1,6 @@
 """The fine-tune budget as an axis: test metric against long-term fine-tune steps for NetAdapt's final network and
-the baselines at its latency, one panel per run (and per `--decide-at` iteration of a run).
+the baselines at its latency, one panel per run (and per `--decide-at` iteration of a run), with NetAdapt's lead over
+each baseline in points below it.
 
 Reads head-to-head JSONs (`bench_head_to_head.py --deciding-only --steps N`, one per budget; `--steps 0` gives each
 network its BatchNorm re-estimated alone) and joins them per run directory: for each of NetAdapt's final network,
@@ -23,6 +24,8 @@ from netadapt.io import atomic_path, write_json_atomic
 FAMILIES = {"netadapt": ("D-", "C0", "NetAdapt's network (after its path's short-term steps)"),
             "uniform": ("o-", "C1", "uniform width scaling at its table latency"),
             "global_l2": ("s-", "C2", "global L2, one shot, at its table latency")}
+SHORT = {"uniform": "uniform width scaling", "global_l2": "global L2"}
+LEAD_TICKS = (-10, -5, -2, -1, 0, 1, 2, 5, 10, 20, 50)
 
 
 def panel_key(run_dir: str, decided_by: str = "NetAdapt final") -> str:
@@ -73,28 +76,62 @@ def points(paths: list[str], labels: dict[str, str]) -> dict[str, dict]:
     return runs
 
 
+def margins(run: dict) -> dict[str, list[dict]]:
+    """baseline family -> [{steps, points, sd}]: NetAdapt's test metric minus the baseline's, in points (x100), at
+    every budget both were measured at; sd combines the two seed spreads."""
+    ours = {p["steps"]: p for p in run["families"].get("netadapt", [])}
+    out = {}
+    for family, series in run["families"].items():
+        if family == "netadapt":
+            continue
+        out[family] = [{"steps": p["steps"], "points": 100 * (ours[p["steps"]]["mean"] - p["mean"]),
+                        "sd": 100 * (ours[p["steps"]]["sd"] ** 2 + p["sd"] ** 2) ** 0.5}
+                       for p in series if p["steps"] in ours]
+    return out
+
+
 def plot(runs: dict[str, dict], out: Path) -> Path:
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, axes = plt.subplots(1, len(runs), figsize=(6.2 * len(runs), 4.4), squeeze=False)
-    for ax, (label, run) in zip(axes[0], runs.items()):
+    fig, axes = plt.subplots(2, len(runs), figsize=(6.2 * len(runs), 7.4), squeeze=False,
+                             gridspec_kw={"height_ratios": [3, 2]})
+    for column, (label, run) in enumerate(runs.items()):
+        ax, below = axes[0][column], axes[1][column]
         budgets = sorted({p["steps"] for series in run["families"].values() for p in series})
         place = {s: i for i, s in enumerate(budgets)}  # evenly spaced: 0 and 6,000 on one axis
         for family, series in run["families"].items():
             marker, colour, name = FAMILIES[family]
             ax.errorbar([place[p["steps"]] for p in series], [p["mean"] for p in series],
                         yerr=[p["sd"] for p in series], fmt=marker, color=colour, label=name, capsize=3)
+        for family, series in margins(run).items():
+            marker, colour, name = FAMILIES[family]
+            below.errorbar([place[p["steps"]] for p in series], [p["points"] for p in series],
+                           yerr=[p["sd"] for p in series], fmt=marker, color=colour, capsize=3,
+                           label=f"NetAdapt minus {SHORT[family]}")
         if "reference" in run:
             ax.axhline(run["reference"], color="k", lw=0.8, ls=":", label="unpruned reference")
-        ax.set_xticks(range(len(budgets)), [f"{s:,}" if s else "0\n(BN only)" for s in budgets])
-        ax.set_xlabel("long-term fine-tune steps (batch 8)")
+        below.axhline(0, color="k", lw=0.8)
+        ticks = [f"{s:,}" if s else "0\n(BN only)" for s in budgets]
+        for a in (ax, below):
+            a.set_xticks(range(len(budgets)), ticks)
+            a.set_xlim(-0.3, len(budgets) - 0.7)
+            a.grid(alpha=0.3)
+        below.set_xlabel("long-term fine-tune steps (batch 8)")
         ax.set_ylabel(f"test {run['metric']}")
+        below.set_ylabel(f"NetAdapt's lead, points of {run['metric']}")
+        leads = [p["points"] for series in margins(run).values() for p in series] or [0.0]
+        below.set_yscale("symlog", linthresh=2)  # the BatchNorm-only leads are tens of points, the later ones tenths
+        low, high = min(-2.0, 1.5 * min(leads)), max(2.0, 1.5 * max(leads))
+        below.set_ylim(low, high)
+        ticks_in = [t for t in LEAD_TICKS if low <= t <= high]
+        below.set_yticks(ticks_in, [f"{t:+d}" if t else "0" for t in ticks_in])
+        below.minorticks_off()
         ax.set_title(label, fontsize=10)
-        ax.grid(alpha=0.3)
         ax.legend(frameon=False, fontsize=8, loc="lower right")
+        below.legend(frameon=False, fontsize=8, loc="upper right")
     fig.suptitle("Each network given the same long-term fine-tune; error bars: spread over seeds", fontsize=9)
     fig.tight_layout()
     with atomic_path(out) as tmp:
@@ -120,8 +157,11 @@ def main() -> None:
             cells = "  ".join(f"{p['steps']:>5}: {p['mean']:.4f}" + (f" +- {p['sd']:.4f}" if p["seeds"] > 1 else "")
                               for p in series)
             print(f"  {family:<10} {cells}")
+        for family, series in margins(run).items():
+            print(f"  NetAdapt - {family:<10} " + "  ".join(f"{p['steps']:>5}: {p['points']:+.2f}" for p in series))
     write_json_atomic(out / "fine-tune-budget.json", {"benchmark": "fine_tune_budget", "inputs": args.jsons,
-                                                      "runs": runs})
+                                                      "runs": runs,
+                                                      "margins": {label: margins(run) for label, run in runs.items()}})
     print(f"\nwrote {plot(runs, out / 'fine-tune-budget.png')} and {out / 'fine-tune-budget.json'}")
 
 

@@ -207,6 +207,9 @@ def test_the_budget_axis_joins_the_deciding_networks_by_steps_and_keeps_the_most
     assert [(p["steps"], p["mean"]) for p in run["families"]["netadapt"]] == [(0, 0.60), (1500, 0.80)]
     # The curve's x0.70 is not a network at NetAdapt's latency; of the two 1,500-step readings, the 3 seeds'.
     assert [(p["steps"], p["mean"], p["seeds"]) for p in run["families"]["uniform"]] == [(0, 0.20, 1), (1500, 0.83, 3)]
+    # NetAdapt's lead in points wherever both were measured, the two seed spreads combined.
+    lead = budget.margins(run)["uniform"]
+    assert [(p["steps"], round(p["points"], 6), round(p["sd"], 6)) for p in lead] == [(0, 40.0, 0.0), (1500, -3.0, 0.1)]
     assert (tmp_path / "fig.png") == budget.plot(runs, tmp_path / "fig.png") and (tmp_path / "fig.png").stat().st_size
     with pytest.raises(SystemExit, match="not a head-to-head JSON"):
         (tmp_path / "x.json").write_text('{"benchmark": "ship_bracket"}')
