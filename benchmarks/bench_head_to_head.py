@@ -486,7 +486,8 @@ def rescored_rows(data: dict, earlier: list[tuple[str, dict, dict]]) -> list[dic
     for row in data["rows"]:
         best = None
         for path, other_data, other in earlier:
-            if row["family"] == "reference" or other["family"] != row["family"] or other["widths"] != row["widths"]:
+            if (row["family"] == "reference" or other["family"] != row["family"]
+                    or other.get("widths") is None or other.get("widths") != row.get("widths")):
                 continue
             if row["family"] == "netadapt" and Path(other_data["run_dir"]).resolve() != Path(data["run_dir"]).resolve():
                 continue
