@@ -20,6 +20,7 @@ import json
 from pathlib import Path
 
 from netadapt.io import atomic_path, write_json_atomic
+from netadapt.pruning.comparison import FINAL_NAME
 
 FAMILIES = {"netadapt": ("D-", "C0", "NetAdapt's network (after its path's short-term steps)"),
             "uniform": ("o-", "C1", "uniform width scaling at its table latency"),
@@ -28,11 +29,11 @@ SHORT = {"uniform": "uniform width scaling", "global_l2": "global L2"}
 LEAD_TICKS = (-10, -5, -2, -1, 0, 1, 2, 5, 10, 20, 50)
 
 
-def panel_key(run_dir: str, decided_by: str = "NetAdapt final") -> str:
+def panel_key(run_dir: str, decided_by: str = FINAL_NAME) -> str:
     """A panel is one run directory, named by its last component so that JSONs recorded with another parent
     folder (another machine, a restored copy) join it; `@ITER` for a verdict decided at iteration ITER."""
     name = Path(run_dir).name
-    return name if decided_by == "NetAdapt final" else f"{name}@{decided_by.split()[-1]}"
+    return name if decided_by == FINAL_NAME else f"{name}@{decided_by.split()[-1]}"
 
 
 def label_keys(labels: dict[str, str]) -> dict[str, str]:
@@ -40,7 +41,7 @@ def label_keys(labels: dict[str, str]) -> dict[str, str]:
     keyed = {}
     for given, label in labels.items():
         run_dir, _, iteration = given.partition("@")
-        keyed[panel_key(run_dir, f"NetAdapt iter {iteration}" if iteration else "NetAdapt final")] = label
+        keyed[panel_key(run_dir, f"NetAdapt iter {iteration}" if iteration else FINAL_NAME)] = label
     return keyed
 
 
@@ -54,7 +55,7 @@ def points(paths: list[str], labels: dict[str, str]) -> dict[str, dict]:
         if data.get("benchmark") != "head_to_head":
             raise SystemExit(f"{path}: not a head-to-head JSON (benchmark: {data.get('benchmark')!r})")
         metric, steps = data["metric"], data["steps"]
-        decided_by = data.get("decided_by", "NetAdapt final")
+        decided_by = data.get("decided_by", FINAL_NAME)
         key = panel_key(data["run_dir"], decided_by)
         label = labels.get(key, key)
         run = runs.setdefault(label, {"run_dir": data["run_dir"], "decided_by": decided_by, "metric": metric,
@@ -106,7 +107,8 @@ def plot(runs: dict[str, dict], out: Path) -> Path:
             marker, colour, name = FAMILIES[family]
             ax.errorbar([place[p["steps"]] for p in series], [p["mean"] for p in series],
                         yerr=[p["sd"] for p in series], fmt=marker, color=colour, label=name, capsize=3)
-        for family, series in margins(run).items():
+        lead = margins(run)
+        for family, series in lead.items():
             marker, colour, name = FAMILIES[family]
             below.errorbar([place[p["steps"]] for p in series], [p["points"] for p in series],
                            yerr=[p["sd"] for p in series], fmt=marker, color=colour, capsize=3,
@@ -122,7 +124,7 @@ def plot(runs: dict[str, dict], out: Path) -> Path:
         below.set_xlabel("long-term fine-tune steps (batch 8)")
         ax.set_ylabel(f"test {run['metric']}")
         below.set_ylabel(f"NetAdapt's lead, points of {run['metric']}")
-        leads = [p["points"] for series in margins(run).values() for p in series] or [0.0]
+        leads = [p["points"] for series in lead.values() for p in series] or [0.0]
         below.set_yscale("symlog", linthresh=2)  # the BatchNorm-only leads are tens of points, the later ones tenths
         low, high = min(-2.0, 1.5 * min(leads)), max(2.0, 1.5 * max(leads))
         below.set_ylim(low, high)
@@ -149,6 +151,7 @@ def main() -> None:
     parser.add_argument("--out", default="benchmarks/results/fine-tune-budget", help="folder for the JSON and figure")
     args = parser.parse_args()
     runs = points(args.jsons, dict(args.label))
+    leads = {label: margins(run) for label, run in runs.items()}
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     for label, run in runs.items():
@@ -157,11 +160,11 @@ def main() -> None:
             cells = "  ".join(f"{p['steps']:>5}: {p['mean']:.4f}" + (f" +- {p['sd']:.4f}" if p["seeds"] > 1 else "")
                               for p in series)
             print(f"  {family:<10} {cells}")
-        for family, series in margins(run).items():
+        for family, series in leads[label].items():
             print(f"  NetAdapt - {family:<10} " + "  ".join(f"{p['steps']:>5}: {p['points']:+.2f}" for p in series))
     write_json_atomic(out / "fine-tune-budget.json", {"benchmark": "fine_tune_budget", "inputs": args.jsons,
                                                       "runs": runs,
-                                                      "margins": {label: margins(run) for label, run in runs.items()}})
+                                                      "margins": leads})
     print(f"\nwrote {plot(runs, out / 'fine-tune-budget.png')} and {out / 'fine-tune-budget.json'}")
 
 

@@ -172,6 +172,11 @@ def _check_same_reference(earlier: list[tuple[str, dict, dict]], reference_row: 
                              f"this one {reference_row[f'test_{metric}']:.6f}: another reference; leave it out")
 
 
+def _same_run(a: str | Path, b: str | Path) -> bool:
+    """Whether two recorded run directories are one: NetAdapt's networks start from that run's checkpoints."""
+    return Path(a).resolve() == Path(b).resolve()
+
+
 def _reusable(c: Candidate, earlier: list[tuple[str, dict, dict]], run_dir: Path, reference, example,
               na) -> tuple[str | None, list[dict]]:
     """The earlier JSON with the most seeds of this very network, and those seeds' test scores. NetAdapt's networks
@@ -181,7 +186,7 @@ def _reusable(c: Candidate, earlier: list[tuple[str, dict, dict]], run_dir: Path
         return best
     widths = [g.width for g in channel_groups(c.start, example)]
     for path, data, row in earlier:
-        if c.family == "netadapt" and Path(data["run_dir"]).resolve() != run_dir.resolve():
+        if c.family == "netadapt" and not _same_run(data["run_dir"], run_dir):
             continue
         if not _same_network(c, widths, row, reference, example, na):
             continue
@@ -489,7 +494,7 @@ def rescored_rows(data: dict, earlier: list[tuple[str, dict, dict]]) -> list[dic
             if (row["family"] == "reference" or other["family"] != row["family"]
                     or other.get("widths") is None or other.get("widths") != row.get("widths")):
                 continue
-            if row["family"] == "netadapt" and Path(other_data["run_dir"]).resolve() != Path(data["run_dir"]).resolve():
+            if row["family"] == "netadapt" and not _same_run(other_data["run_dir"], data["run_dir"]):
                 continue
             if other["seeds"] > (best[1]["seeds"] if best else row["seeds"]):
                 best = (path, other)
