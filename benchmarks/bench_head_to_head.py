@@ -197,10 +197,29 @@ def _reusable(c: Candidate, earlier: list[tuple[str, dict, dict]], run_dir: Path
     return best
 
 
+def axis_ms(row: dict, rows: list[dict]) -> float:
+    """Where a network sits on the measured-latency axis. Timed in several sittings (`--retime`), at the
+    reference's median ms divided by the network's median speedup within a sitting: a ratio within one sitting
+    holds while the host's speed moves between sittings, and a network's median ms over sittings mixes fast and
+    slow ones. Timed in one sitting, its own median ms."""
+    speedups = row.get("speedup_sittings")
+    if not speedups:
+        return row["latency_ms"]
+    reference = next(r for r in rows if r["family"] == "reference")
+    return reference["latency_ms"] / statistics.median(speedups)
+
+
+def curve_axis(rows: list[dict]) -> str:
+    """Which axis the curves are read on (`axis_ms`): recorded in the verdict."""
+    if all(r.get("speedup_sittings") for r in rows):
+        return "the reference's median ms over each network's median speedup within a sitting"
+    return "each network's median measured ms"
+
+
 def curve_at(rows: list[dict], family: str, latency_ms: float, metric: str) -> float | None:
-    """A baseline family's test metric at `latency_ms` measured: linear between its two nearest points on the
-    measured-latency axis (its networks at NetAdapt's latency included), None outside its range."""
-    points = sorted((r["latency_ms"], r[f"test_{metric}"]) for r in rows if r["family"] == family)
+    """A baseline family's test metric at `latency_ms` on the measured-latency axis (`axis_ms`): linear between its
+    two nearest points (its networks at NetAdapt's latency included), None outside its range."""
+    points = sorted((axis_ms(r, rows), r[f"test_{metric}"]) for r in rows if r["family"] == family)
     for (x0, y0), (x1, y1) in zip(points, points[1:]):
         if x0 <= latency_ms <= x1:
             return y0 if x1 == x0 else y0 + (y1 - y0) * (latency_ms - x0) / (x1 - x0)
@@ -217,7 +236,7 @@ def is_deciding(c: Candidate, decided_by: str = FINAL) -> bool:
 
 
 def verdict(rows: list[dict], metric: str, decided_by: str = FINAL) -> dict:
-    """The issue's targets, each met or missed: speedup and metric lost against the reference, and the margin
+    """The targets, each met or missed: speedup and metric lost against the reference, and the margin
     over the best baseline at NetAdapt's latency against twice the larger seed spread. The margin is taken two
     ways: against the baseline networks brought to NetAdapt's table-predicted latency (they measure a little
     faster or slower), and against each baseline curve read at NetAdapt's measured latency."""
@@ -226,7 +245,7 @@ def verdict(rows: list[dict], metric: str, decided_by: str = FINAL) -> dict:
         return {"checks": {}, "lines": [f"no verdict: {decided_by} is not among these networks"]}
     ref, final = by_name["reference"], by_name[decided_by]
     at_latency = [r for r in rows if r["name"].endswith("(at NetAdapt's latency)")]
-    speedup = ref["latency_ms"] / final["latency_ms"]
+    speedup = ref["latency_ms"] / axis_ms(final, rows)
     lost = ref[f"test_{metric}"] - final[f"test_{metric}"]
     checks = {"speedup >= 2.0": speedup >= 2.0, "lost <= 0.01": lost <= 0.01}
     if not at_latency:  # --families without a baseline: the targets against the reference alone
@@ -238,7 +257,7 @@ def verdict(rows: list[dict], metric: str, decided_by: str = FINAL) -> dict:
     curves, curve_margin = read_curves(rows, final, metric)
     checks.update({"margin >= 0.01": margin >= 0.01, "margin > 2 x spread": margin > 2 * spread})
     lines = [f"speedup {speedup:.2f}x, {metric} lost {lost:+.4f}; best baseline at NetAdapt's latency: {best['name']} "
-             f"({best['latency_ms']:.2f} ms), margin {margin:+.4f}, larger seed spread {spread:.4f}"]
+             f"({axis_ms(best, rows):.2f} ms), margin {margin:+.4f}, larger seed spread {spread:.4f}"]
     lines += _check_lines(checks)
     control = next((r for r in rows if r["family"] == "reference_ft"), None)
     lost_at_equal_training = None if control is None else control[f"test_{metric}"] - final[f"test_{metric}"]
@@ -247,7 +266,7 @@ def verdict(rows: list[dict], metric: str, decided_by: str = FINAL) -> dict:
                      f"({control[f'test_{metric}'] - ref[f'test_{metric}']:+.4f}); NetAdapt's loss at equal training "
                      f"{lost_at_equal_training:+.4f}")
     if curve_margin is not None:
-        lines.append(f"at NetAdapt's measured {final['latency_ms']:.2f} ms the curves read "
+        lines.append(f"at NetAdapt's measured {axis_ms(final, rows):.2f} ms the curves read "
                      + _reading(curves, curve_margin))
     others = against_curves(rows, metric, decided_by)
     for name, o in others.items():
@@ -256,7 +275,7 @@ def verdict(rows: list[dict], metric: str, decided_by: str = FINAL) -> dict:
     return {"speedup": speedup, "lost": lost, "lost_at_equal_training": lost_at_equal_training,
             "best_baseline": best["name"], "margin": margin, "spread": spread,
             "curves_at_measured_latency": curves, "curve_margin": curve_margin, "others_against_curves": others,
-            "checks": checks, "lines": lines}
+            "curve_axis": curve_axis(rows), "checks": checks, "lines": lines}
 
 
 def against_curves(rows: list[dict], metric: str, decided_by: str = FINAL) -> dict[str, dict]:
@@ -267,14 +286,15 @@ def against_curves(rows: list[dict], metric: str, decided_by: str = FINAL) -> di
         if r["family"] not in ("netadapt", "published") or r["name"] == decided_by:
             continue
         curves, margin = read_curves(rows, r, metric)
-        out[r["name"]] = {"latency_ms": r["latency_ms"], "curves": curves, "margin": margin}
+        out[r["name"]] = {"latency_ms": axis_ms(r, rows), "curves": curves, "margin": margin}
     return out
 
 
 def read_curves(rows: list[dict], network: dict, metric: str) -> tuple[dict, float | None]:
-    """Each baseline curve read at the network's measured latency (None outside it), and the network's margin over
-    the best reading (None where neither curve reaches)."""
-    curves = {family: curve_at(rows, family, network["latency_ms"], metric) for family in ("uniform", "global_l2")}
+    """Each baseline curve read at the network's measured latency (`axis_ms`; None outside it), and the network's
+    margin over the best reading (None where neither curve reaches)."""
+    at = axis_ms(network, rows)
+    curves = {family: curve_at(rows, family, at, metric) for family in ("uniform", "global_l2")}
     read = [v for v in curves.values() if v is not None]
     return curves, (network[f"test_{metric}"] - max(read) if read else None)
 
@@ -297,13 +317,14 @@ def plot(rows: list[dict], metric: str, out: Path) -> None:
               "random": ("x", "C4", "random width profiles"),
               "reference": ("^", "k", "reference"), "reference_ft": ("v", "0.4", "reference, same fine-tune")}
     for family, (marker, colour, label) in styles.items():
-        points = sorted((r for r in rows if r["family"] == family), key=lambda r: r["latency_ms"])
+        points = sorted((r for r in rows if r["family"] == family), key=lambda r: axis_ms(r, rows))
         if not points:
             continue
-        ax.errorbar([r["latency_ms"] for r in points], [r[f"test_{metric}"] for r in points],
+        ax.errorbar([axis_ms(r, rows) for r in points], [r[f"test_{metric}"] for r in points],
                     yerr=[r[f"test_{metric}_sd"] for r in points], fmt=marker, color=colour, label=label,
                     capsize=3, markersize=6 if marker != "*" else 12)
-    ax.set_xlabel("measured latency [ms] (ONNX Runtime, this CPU)")
+    ax.set_xlabel("measured latency [ms] (ONNX Runtime, this CPU)" if "within" not in curve_axis(rows) else
+                  "measured latency [ms]: the reference's median over the median speedup within a sitting")
     ax.set_ylabel(f"test {metric}")
     ax.grid(alpha=0.3)
     ax.legend(frameon=False, fontsize=8)
@@ -362,6 +383,10 @@ def main() -> None:
                              "not) the test scores of the --reuse-scores JSON holding more seeds of the same network "
                              "(the same family and widths; NetAdapt's only from the same run), keep its timings, and "
                              "give the verdict again (writes NAME-rescored.json)")
+    parser.add_argument("--reverdict", default=None, metavar="JSON",
+                        help="fine-tune and time nothing: give an earlier head-to-head JSON's verdict again from its "
+                             "rows, as this version reads the curves (writes JSON's name under --out, its figure "
+                             "beside it)")
     parser.add_argument("--work", default="runs/head-to-head",
                         help="folder for the fine-tuned networks: a second call reads the finished ones back and "
                              "continues an unfinished one from its state, saved every 500 steps")
@@ -371,6 +396,10 @@ def main() -> None:
     if args.rescore:
         out.mkdir(parents=True, exist_ok=True)
         rescore(args.rescore, args.reuse_scores, out)
+        return
+    if args.reverdict:
+        out.mkdir(parents=True, exist_ok=True)
+        reverdict(args.reverdict, out)
         return
     work.mkdir(parents=True, exist_ok=True)
     out.mkdir(parents=True, exist_ok=True)
@@ -509,14 +538,33 @@ def rescored_rows(data: dict, earlier: list[tuple[str, dict, dict]]) -> list[dic
     return rows
 
 
+def head_to_head_json(path: str, flag: str) -> dict:
+    """An earlier head-to-head JSON, or the refusal naming what it is instead."""
+    data = json.loads(Path(path).read_text())
+    if data.get("benchmark") != "head_to_head":
+        raise SystemExit(f"{flag} {path}: not a head-to-head JSON (benchmark: {data.get('benchmark')!r})")
+    return data
+
+
+def reverdict(path: str, out: Path) -> None:
+    """An earlier head-to-head JSON's verdict given again from its rows, scores and timings untouched: what a
+    change to how the verdict reads them (`axis_ms`) makes of results already recorded."""
+    data = head_to_head_json(path, "--reverdict")
+    result = verdict(data["rows"], data["metric"], data.get("decided_by", FINAL))
+    for line in result["lines"]:
+        print(line)
+    name = Path(path).stem
+    write_json_atomic(out / f"{name}.json", {**data, "verdict": result})
+    plot(data["rows"], data["metric"], out / f"{name}.png")
+    print(f"wrote {out / f'{name}.json'}")
+
+
 def rescore(path: str, reuse: list[str] | None, out: Path) -> None:
     """An earlier head-to-head JSON given the scores of later seeds of its networks, its timings kept: the seeds
     change no network's widths, so its sittings still time the same networks."""
     if not reuse:
         raise SystemExit("--rescore needs --reuse-scores: the JSONs whose seeds the rows should take")
-    data = json.loads(Path(path).read_text())
-    if data.get("benchmark") != "head_to_head":
-        raise SystemExit(f"--rescore {path}: not a head-to-head JSON (benchmark: {data.get('benchmark')!r})")
+    data = head_to_head_json(path, "--rescore")
     metric = data["metric"]
     earlier = _earlier_rows(reuse, data["steps"], data["test_samples"], data.get("distill", 0.0))
     _check_same_reference(earlier, next(r for r in data["rows"] if r["family"] == "reference"), metric)

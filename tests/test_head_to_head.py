@@ -105,6 +105,53 @@ def test_verdict_reads_the_curves_at_the_final_and_at_every_other_searched_netwo
     assert "published pruned shape at 10.00 ms: outside both curves" in result["lines"]
 
 
+def _sat(row, sittings_ms, reference_ms):
+    """`row` timed in sittings: its ms in each and its speedup over the reference's ms in the same sitting."""
+    return {**row, "latency_sittings_ms": sittings_ms, "latency_ms": sorted(sittings_ms)[1],
+            "speedup_sittings": [r / m for r, m in zip(reference_ms, sittings_ms)]}
+
+
+def test_a_retimed_network_sits_where_its_ratios_within_sittings_put_it_not_at_its_median_ms(bench):
+    ref_ms = [10.0, 20.0, 30.0]  # a host that slows from sitting to sitting
+    rows = [_sat(row("reference", "reference", 0, 0.88), ref_ms, ref_ms),
+            _sat(row("uniform x0.6 (at NetAdapt's latency)", "uniform", 0, 0.86), [5.0, 10.0, 15.0], ref_ms),  # 2x
+            _sat(row("uniform x0.8", "uniform", 0, 0.87), [8.0, 16.0, 24.0], ref_ms),  # 1.25x in every sitting
+            # Timed in the fast sitting at 4 ms, in the slow two at 12 and 14: its median ms (12) is slower than
+            # uniform x0.6's (10), but its median speedup (30/14 = 2.14x) is the higher.
+            _sat(row("NetAdapt final", "netadapt", 0, 0.855), [4.0, 12.0, 14.0], ref_ms)]
+    assert bench.axis_ms(rows[3], rows) == pytest.approx(20.0 / (30.0 / 14.0))
+    assert bench.axis_ms(row("x", "uniform", 7.0, 0.8), rows) == 7.0  # timed once: its own ms
+    result = bench.verdict(rows, "delta1")
+    assert result["speedup"] == pytest.approx(30.0 / 14.0)
+    assert result["curves_at_measured_latency"]["uniform"] is None  # faster than the curve's fastest point
+    assert result["curve_axis"] == "the reference's median ms over each network's median speedup within a sitting"
+    slower = [*rows[:3], _sat(row("NetAdapt final", "netadapt", 0, 0.855), [6.0, 12.0, 20.0], ref_ms)]  # 1.67x
+    at = 20.0 / (20.0 / 12.0)  # 12 ms on the axis: 1/3 of the way from x0.6 (10 ms) to x0.8 (16 ms)
+    assert bench.axis_ms(slower[3], slower) == pytest.approx(at)
+    assert bench.verdict(slower, "delta1")["curve_margin"] == pytest.approx(0.855 - (0.86 + 0.01 / 3))
+    assert bench.verdict(ROWS, "delta1")["curve_axis"] == "each network's median measured ms"
+
+
+def test_reverdict_gives_a_recorded_verdict_again_and_refuses_other_benchmarks(bench, tmp_path):
+    import json
+    ref_ms = [10.0, 20.0, 30.0]
+    rows = [_sat(row("reference", "reference", 0, 0.88), ref_ms, ref_ms),
+            _sat(row("uniform x0.6 (at NetAdapt's latency)", "uniform", 0, 0.86), [5.0, 10.0, 15.0], ref_ms),
+            _sat(row("uniform x0.8", "uniform", 0, 0.87), [8.0, 16.0, 24.0], ref_ms),
+            _sat(row("NetAdapt final", "netadapt", 0, 0.855), [6.0, 12.0, 20.0], ref_ms)]
+    old = {"benchmark": "head_to_head", "metric": "delta1", "steps": 1500, "rows": rows, "verdict": {"speedup": 1.0}}
+    (tmp_path / "h.json").write_text(json.dumps(old))
+    bench.reverdict(str(tmp_path / "h.json"), tmp_path / "out")
+    again = json.loads((tmp_path / "out" / "h.json").read_text())
+    assert again["rows"] == rows and again["steps"] == 1500
+    assert again["verdict"]["speedup"] == pytest.approx(20.0 / 12.0)
+    assert (tmp_path / "out" / "h.png").stat().st_size > 0
+    (tmp_path / "p.json").write_text('{"benchmark": "random_profiles"}')
+    with pytest.raises(SystemExit, match=r"^--reverdict .*p\.json: not a head-to-head JSON \(benchmark: "
+                                         r"'random_profiles'\)$"):
+        bench.reverdict(str(tmp_path / "p.json"), tmp_path / "out")
+
+
 def test_an_intermediate_network_can_decide_the_verdict_and_leaves_the_others_against_the_curves(bench):
     rows = [r if r["name"] != "NetAdapt final" else {**r, "name": "NetAdapt iter 30"} for r in ROWS]
     assert bench.verdict(rows, "delta1")["lines"] == ["no verdict: NetAdapt final is not among these networks"]
