@@ -19,6 +19,7 @@ from typing import Any
 
 from netadapt.errors import RunError
 from netadapt.io import write_bytes_atomic
+from netadapt.pruning.spread import is_spread
 from netadapt.runs.rundir import read_rows
 
 __all__ = ["write_report", "write_index", "render_report", "verdict_line", "format_resource"]
@@ -184,11 +185,11 @@ def _iterations(history: list[dict], proposals: list[dict], metric: str) -> str:
         runner = next((r for r in done if not (r["group"] == row["group"] and int(r["width"]) == int(row["width"]))),
                       None)
         margin = float(row["score"]) - float(runner["score"]) if runner is not None else None
-        runner_text = html.escape(f"{runner['group']} -> {runner['width']}") if runner is not None else "-"
+        runner_text = html.escape(_cut(runner["group"], runner["width"])) if runner is not None else "-"
         count = {s: sum(r["status"] == s for r in rows) for s in ("screened_out", "failed", "unconfirmed")}
         lines.append(
-            f'<tr title="iteration {i}: {html.escape(str(row["group"]))} to {row["width"]}">'
-            f'<td>{i}</td><td class="l">{html.escape(str(row["group"]))} &rarr; {row["width"]}</td>'
+            f'<tr title="iteration {i}: {html.escape(_cut(row["group"], row["width"]))}">'
+            f'<td>{i}</td><td class="l">{html.escape(_cut(row["group"], row["width"]))}</td>'
             f'<td>{_num(float(row["resource"]), 4)}</td><td>{_num(row.get(f"val_{metric}"))}</td>'
             f'<td class="l">{runner_text}</td>'
             f"<td>{_num(margin)}</td><td>{len(rows)}</td><td>{count['screened_out'] + count['unconfirmed']}</td>"
@@ -330,3 +331,8 @@ def write_index(folder: str | Path, out: str | Path | None = None) -> Path:
     path = Path(out) if out else folder / "index.html"
     write_bytes_atomic(path, page.encode("utf-8"))
     return path
+
+
+def _cut(group: str, width) -> str:
+    """An iteration's cut in words: 'encoder.4 -> 208', or for a spread step 'every group (spread step)'."""
+    return "every group (spread step)" if is_spread(str(group)) else f"{group} -> {width}"

@@ -57,7 +57,7 @@ from netadapt.pruning.finish import (
     table_device_of,
 )
 from netadapt.pruning.floors import WidthFloors
-from netadapt.pruning.groups import ChannelGroup, channel_groups, group_widths, keep_indices, pruned_copy
+from netadapt.pruning.groups import ChannelGroup, channel_groups, group_widths
 from netadapt.pruning.iteration_proposals import MAX_HALVINGS, OraclePricer, ProposalSearch
 from netadapt.pruning.paired_search import PairedSearch
 from netadapt.pruning.proposal import Proposal, ProposalOutcome, check_config_task, evaluate_proposal
@@ -73,6 +73,7 @@ from netadapt.pruning.restore import (
 from netadapt.pruning.schedule import ReductionSchedule
 from netadapt.pruning.screening import recoveries, reestimate_batchnorm, screen, to_fine_tune
 from netadapt.pruning.ship import FineTuneSteps, ship_verdict
+from netadapt.pruning.spread import check_spread
 from netadapt.pruning.uniform_baselines import fine_tuned_counterpart, uniform_baseline
 from netadapt.runs.checkpoint import read_checkpoint
 from netadapt.runs.config import RunConfig, dump_config
@@ -135,7 +136,7 @@ class NetAdapt:
             self._search = PairedSearch(create_oracle(config, "macs"), table, self._floors, self.na.granularity,
                                         learn=lambda *cut: self._learn_latency_per_mac(*cut))
         self._proposals = ProposalSearch(oracle, OraclePricer(oracle, self.example.to(self.device)), self._floors,
-                                         self.na.granularity, self._search)
+                                         self.na.granularity, self._search, spread=self.na.spread)
         # resource.confirm: the oracle proposes, this machine's measured latency confirms each saving; a measured
         # oracle always confirms, with fresh rounds (netadapt.pruning.confirmation says why).
         if self._paired is not None:
@@ -145,6 +146,7 @@ class NetAdapt:
         # `confirm: stop` measures only the stop; true (or a measured oracle) measures each step as well.
         self._confirms_steps = self._confirmer is not None and (self._paired is not None or r.confirm is True)
         self._confirm_rule = PairedRule(r.confidence, r.min_rounds, r.max_rounds, r.round_calls)
+        check_spread(self.na, measured=self._paired is not None, confirms_steps=self._confirms_steps)
         self._log: Callable[[str], None] = (lambda msg: tqdm.write(msg)) if progress else (lambda msg: None)
 
     # ----- the run ----------------------------------------------------------------------------------------------
@@ -259,8 +261,7 @@ class NetAdapt:
             raise RunError(f"iteration {iteration}: every proposal failed; see proposals.csv for the errors")
         chosen = next(p for p in it.proposals if p.group == best[1] and p.width == best[2])
         payload = read_checkpoint(best_path)
-        kept = keep_indices(current, groups[chosen.group_index], chosen.width)
-        model = pruned_copy(current, groups[chosen.group_index], kept)
+        model, kept = chosen.kept_cut(current, groups, self.example.to(self.device))
         model.load_state_dict(payload["state_dict"])
         widths = group_widths(model, self.example.to(self.device))
         refined = best_path == rd.refined_proposal_checkpoint(iteration)
@@ -372,7 +373,7 @@ class NetAdapt:
 
     def _screen(self, parent: nn.Module, groups: list[ChannelGroup], proposals: list[Proposal]) -> dict:
         return screen(parent, groups, proposals, self.task, self.na, self.cfg.seed, self.device,
-                      self.higher_is_better)
+                      self.higher_is_better, self.example.to(self.device))
 
     def _recoveries(self, rows: list[dict], iteration: int) -> dict[str, float]:
         return recoveries(rows, iteration, self.task.metric, self.higher_is_better)

@@ -152,8 +152,8 @@ class Evaluator:
         """The proposals as executor jobs (fine-tuned for `steps`, if not short_term.steps), and what they share; a
         remote executor gets a CPU copy of the parent and no task object (its workers build the task from the
         config)."""
-        jobs = [ProposalJob(p, state.groups[p.group_index], proposal_seed(self.config.seed, p.iteration,
-                                                                           p.group_index), steps)
+        jobs = [ProposalJob(p, state.groups[p.group_index] if not p.widths else None,
+                            proposal_seed(self.config.seed, p.iteration, p.group_index), steps)
                 for p in proposals]
         parent = state.current
         if not getattr(self.executor, "remote", False):

@@ -631,6 +631,13 @@ def prune_group(model: nn.Module, group: ChannelGroup, keep: int | Sequence[int]
     return kept
 
 
+def shares_channel_axes(groups: Sequence[ChannelGroup]) -> bool:
+    """Whether two of `groups` cut one layer's channel axis (a concatenation's consumer): then a cut of one moves
+    the other's indices, and each cut needs a fresh analysis; else one analysis serves every cut."""
+    axes = [axis for g in groups for axis in dict.fromkeys((m.module, m.action) for m in g.members)]
+    return len(axes) != len(set(axes))
+
+
 def pruned_copy(model: nn.Module, group: ChannelGroup, keep: int | Sequence[int]) -> nn.Module:
     """A deep copy of `model` with `group` pruned; the original is untouched."""
     clone = copy.deepcopy(model)

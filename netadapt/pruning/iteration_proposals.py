@@ -19,6 +19,7 @@ from netadapt.pruning.paired_search import PairedSearch
 from netadapt.pruning.proposal import Proposal
 from netadapt.pruning.search import search_width
 from netadapt.pruning.shapes import group_space
+from netadapt.pruning.spread import SPREAD, spread_cut, spread_widths
 
 __all__ = ["MAX_HALVINGS", "OraclePricer", "ProposalSearch"]
 
@@ -67,6 +68,7 @@ class ProposalSearch:
     granularity: int
     paired: PairedSearch | None = None
     target_values: dict[tuple, dict[str, float]] = field(default_factory=dict)
+    spread: bool = False  # netadapt.spread: one more proposal, the step spread over every group
 
     def propose(self, model: nn.Module, groups: list[ChannelGroup], iteration: int, target: float,
                 resource: float, sampler: PairedSampler | None = None, lazy: bool = False) -> list[Proposal]:
@@ -93,11 +95,32 @@ class ProposalSearch:
                 continue
             if hasattr(self.oracle, "no_worse"):  # resource.targets: no target may go up
                 pruned = pruned_copy(model, group, choice.width)
-                if not self.oracle.no_worse(pruned, model):
+                if not self._no_worse(pruned, model, (iteration, group.name, choice.width)):
                     continue
-                self.target_values[(iteration, group.name, choice.width)] = self.oracle.values(pruned)
             proposals.append(Proposal(iteration, group.name, index, choice.width, choice.resource))
+        if self.spread and sampler is None:
+            proposals += self._spread(model, groups, iteration, target, price)
         return proposals
+
+    def _spread(self, model: nn.Module, groups: list[ChannelGroup], iteration: int, target: float,
+                price: Callable[[nn.Module], float]) -> list[Proposal]:
+        """netadapt.spread: the step taken from every group at once by one factor, if one meets `target`."""
+        found = spread_widths(model, groups, self.pricer.example, price, target, self.granularity, self.floors)
+        if found is None:
+            return []
+        widths, cost = found
+        if hasattr(self.oracle, "no_worse"):
+            pruned = spread_cut(model, self.pricer.example, widths, groups)[0]
+            if not self._no_worse(pruned, model, (iteration, SPREAD, 0)):
+                return []
+        return [Proposal(iteration, SPREAD, len(groups), 0, cost, tuple(widths.items()))]
+
+    def _no_worse(self, pruned: nn.Module, model: nn.Module, key: tuple) -> bool:
+        """resource.targets: whether no target goes up from `model` to `pruned`; if so, its values are kept."""
+        if not self.oracle.no_worse(pruned, model):
+            return False
+        self.target_values[key] = self.oracle.values(pruned)
+        return True
 
     def propose_halving(self, model: nn.Module, groups: list[ChannelGroup], iteration: int, target: float,
                         resource: float, sampler: PairedSampler | None, lazy: bool,

@@ -14,12 +14,14 @@ import time
 from dataclasses import dataclass, field
 from typing import Any
 
+import torch
 from torch import nn
 
 from netadapt.errors import ConfigError
 from netadapt.plugins.tasks import create_task
 from netadapt.pruning.finetune import finetune, resolve_device
-from netadapt.pruning.groups import ChannelGroup, pruned_copy
+from netadapt.pruning.groups import ChannelGroup, keep_indices, pruned_copy
+from netadapt.pruning.spread import spread_cut
 from netadapt.runs.config import RunConfig, dump_config
 
 __all__ = ["Proposal", "ProposalJob", "IterationContext", "ProposalOutcome", "proposal_seed", "evaluate_proposal",
@@ -28,13 +30,32 @@ __all__ = ["Proposal", "ProposalJob", "IterationContext", "ProposalOutcome", "pr
 
 @dataclass(frozen=True)
 class Proposal:
-    """One candidate of an iteration: `group` pruned to `width`, costing `resource`."""
+    """One candidate of an iteration: `group` pruned to `width`, costing `resource`. A spread step
+    (`netadapt.spread`) is group `SPREAD`, width 0, its index after the channel groups', and `widths` every
+    group's width after it."""
 
     iteration: int
     group: str
     group_index: int
     width: int
     resource: float
+    widths: tuple[tuple[str, int], ...] = ()
+
+    def network(self, parent: nn.Module, group: ChannelGroup | None, example: torch.Tensor,
+                groups: list[ChannelGroup] | None = None) -> nn.Module:
+        """A copy of `parent` cut as this proposal says (by L2 norm); `group` is its channel group, None for a
+        spread step (`groups`: the parent's channel groups, where the caller has them)."""
+        if self.widths:
+            return spread_cut(parent, example, dict(self.widths), groups)[0]
+        return pruned_copy(parent, group, self.width)
+
+    def kept_cut(self, parent: nn.Module, groups: list[ChannelGroup], example: torch.Tensor) -> tuple[nn.Module, list]:
+        """The kept proposal's network cut from `parent` (its weights still to be loaded), and what the prune
+        history records of it: the kept channel indices, or a spread step's cuts in order."""
+        if self.widths:
+            return spread_cut(parent, example, dict(self.widths), groups)
+        kept = keep_indices(parent, groups[self.group_index], self.width)
+        return pruned_copy(parent, groups[self.group_index], kept), kept
 
 
 @dataclass(frozen=True)
@@ -43,7 +64,7 @@ class ProposalJob:
     the fine-tune's length if not `short_term.steps` (the longer one of `netadapt.refine`)."""
 
     proposal: Proposal
-    group: ChannelGroup = field(repr=False)
+    group: ChannelGroup | None = field(repr=False)  # None for a spread step
     seed: int
     steps: int | None = None
 
@@ -79,7 +100,8 @@ def evaluate_proposal(job: ProposalJob, context: IterationContext) -> ProposalOu
     cfg = context.config
     task = context.task if context.task is not None else config_task(cfg)
     device = resolve_device(cfg.device)
-    model = pruned_copy(context.parent, job.group, job.proposal.width)
+    example = torch.zeros(1, 3, *cfg.input_size, device=device)
+    model = job.proposal.network(context.parent, job.group, example)
     recipe = cfg.netadapt.short_term
     if job.steps is not None:
         recipe = dataclasses.replace(recipe, steps=job.steps)

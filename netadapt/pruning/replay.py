@@ -20,6 +20,7 @@ from torch import nn
 from netadapt.errors import RunError
 from netadapt.pruning.groups import channel_groups, keep_indices
 from netadapt.pruning.proposal import IterationContext, Proposal, ProposalJob, evaluate_proposal, proposal_seed
+from netadapt.pruning.spread import SPREAD, is_spread, spread_cut
 from netadapt.runs.config import RunConfig
 
 __all__ = ["ReplayedIteration", "replay_iterations"]
@@ -58,21 +59,12 @@ def replay_iterations(reference: nn.Module, cfg: RunConfig, task: Any, history: 
     current = reference
     for iteration in range(last + 1):
         row = history[iteration]
-        name, width = row["group"], int(row["width"])
         groups = channel_groups(current, example, exclude=cfg.netadapt.exclude)
-        index = next((i for i, g in enumerate(groups) if g.name == name), None)
-        if index is None:
-            raise RunError(f"iteration {iteration}: the run pruned group {name!r}, which this network does not have "
-                           f"(groups: {', '.join(g.name for g in groups)})")
-        kept = [int(i) for i in keep_indices(current, groups[index], width)]
-        recorded_kept = [int(i) for i in prune_history[iteration][2]]
-        if kept != recorded_kept:
-            raise RunError(f"iteration {iteration}: cutting {name} to {width} keeps other channels than the run "
-                           f"did (widths.json): the replay has left the run's path")
-        proposal = Proposal(iteration, name, index, width, float(row["resource"]))
+        proposal, group = _kept_proposal(current, groups, row, prune_history[iteration], example)
         steps = row.get("fine_tune_steps")  # a refined pick (netadapt.refine) was fine-tuned longer
-        job = ProposalJob(proposal, groups[index], proposal_seed(cfg.seed, iteration, index),
+        job = ProposalJob(proposal, group, proposal_seed(cfg.seed, iteration, proposal.group_index),
                           int(steps) if steps not in (None, "") else None)
+        name, width = proposal.group, proposal.width
         outcome = evaluate_proposal(job, IterationContext(parent=current, config=cfg, task=task))
         step = ReplayedIteration(iteration, name, width, outcome.model.eval(), outcome.metrics,
                                  float(row[f"val_{metric}"]))
@@ -82,3 +74,27 @@ def replay_iterations(reference: nn.Module, cfg: RunConfig, task: Any, history: 
                            f"{tolerance:g} apart): the replay has left the run's path")
         yield step
         current = step.model
+
+
+def _kept_proposal(current: nn.Module, groups: list, row: dict, entry: list,
+                   example: torch.Tensor) -> tuple[Proposal, object]:
+    """The proposal iteration `row` kept, rebuilt on `current`, and its channel group (None for a spread step),
+    checked to keep the channels widths.json's `entry` records."""
+    iteration, name, width = int(row["iteration"]), row["group"], int(row["width"])
+    if is_spread(name):
+        widths = tuple((cut[0], int(cut[1])) for cut in entry[2])
+        cuts = spread_cut(current, example, dict(widths), groups)[1]
+        if [[c[0], int(c[1]), [int(i) for i in c[2]]] for c in cuts] != [
+                [c[0], int(c[1]), [int(i) for i in c[2]]] for c in entry[2]]:
+            raise RunError(f"iteration {iteration}: the spread step keeps other channels than the run did "
+                           f"(widths.json): the replay has left the run's path")
+        return Proposal(iteration, SPREAD, len(groups), 0, float(row["resource"]), widths), None
+    index = next((i for i, g in enumerate(groups) if g.name == name), None)
+    if index is None:
+        raise RunError(f"iteration {iteration}: the run pruned group {name!r}, which this network does not have "
+                       f"(groups: {', '.join(g.name for g in groups)})")
+    kept = [int(i) for i in keep_indices(current, groups[index], width)]
+    if kept != [int(i) for i in entry[2]]:
+        raise RunError(f"iteration {iteration}: cutting {name} to {width} keeps other channels than the run "
+                       f"did (widths.json): the replay has left the run's path")
+    return Proposal(iteration, name, index, width, float(row["resource"])), groups[index]

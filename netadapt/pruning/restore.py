@@ -14,6 +14,7 @@ from torch import nn
 from netadapt.errors import RunError
 from netadapt.io import write_json_atomic
 from netadapt.pruning.groups import channel_groups, prune_group
+from netadapt.pruning.spread import is_spread, restore_spread
 from netadapt.runs.checkpoint import read_checkpoint, save_checkpoint
 from netadapt.runs.config import RunConfig
 from netadapt.runs.rundir import RunDir
@@ -35,10 +36,14 @@ def restore_pruned(reference: nn.Module, prune_history: list, example: torch.Ten
     """The architecture after `prune_history` [[group, width, kept indices], ...] applied to a copy of `reference`.
 
     The kept indices matter for the shape only where a group spans several producers (a concatenation): they say
-    how many channels each producer keeps.
+    how many channels each producer keeps. A spread step's entry holds its cuts instead
+    (`netadapt.pruning.spread`).
     """
     model = copy.deepcopy(reference)
-    for entry in prune_history:
+    for step, entry in enumerate(prune_history):
+        if is_spread(entry):
+            restore_spread(model, entry[2], example, f"pruning step {step} (a spread step)")
+            continue
         group_name, width = entry[0], int(entry[1])
         kept = list(entry[2]) if len(entry) > 2 else list(range(width))
         groups = {g.name: g for g in channel_groups(model, example)}
@@ -76,8 +81,8 @@ def reference_metrics(rd: RunDir, reference: nn.Module, task: Any, device: torch
 
 def record_iteration(rd: RunDir, history: list[dict], prune_history: list, current: nn.Module, row: dict,
                      kept: list[int], model_cfg: Any) -> None:
-    """An iteration's kept network (`row` in history.csv, `kept` its channel indices) checkpointed with the prune
-    history so far, and history.csv written; its proposals' checkpoints go."""
+    """An iteration's kept network (`row` in history.csv, `kept` its channel indices, or a spread step's cuts)
+    checkpointed with the prune history so far, and history.csv written; its proposals' checkpoints go."""
     iteration = row["iteration"]
     history.append(row)
     prune_history.append([row["group"], int(row["width"]), kept])

@@ -16,7 +16,7 @@ import torch
 from torch import nn
 from torch.utils.data import DataLoader
 
-from netadapt.pruning.groups import ChannelGroup, pruned_copy
+from netadapt.pruning.groups import ChannelGroup
 from netadapt.pruning.proposal import Proposal
 from netadapt.runs.config import NetAdaptConfig
 
@@ -53,14 +53,17 @@ def train_batches(task: Any, batch_size: int, count: int, seed: int, device: tor
 
 
 def screen(parent: nn.Module, groups: list[ChannelGroup], proposals: list[Proposal], task: Any,
-           settings: NetAdaptConfig, seed: int, device: torch.device, higher_is_better: bool) -> dict:
+           settings: NetAdaptConfig, seed: int, device: torch.device, higher_is_better: bool,
+           example: torch.Tensor | None = None) -> dict:
     """Score each proposal without fine-tuning, after BatchNorm re-estimation on `settings.bn_batches` train
-    batches: proposal -> (signed val metric, seconds it took)."""
+    batches: proposal -> (signed val metric, seconds it took). `example`: an input, which a spread step's cut
+    needs."""
     batches = train_batches(task, settings.short_term.batch_size, settings.bn_batches, seed, device)
     scores = {}
     for p in proposals:
         start = time.perf_counter()
-        model = pruned_copy(parent, groups[p.group_index], p.width).to(device)
+        group = groups[p.group_index] if not p.widths else None
+        model = p.network(parent, group, example, groups).to(device)
         reestimate_batchnorm(model, batches)
         metrics = task.evaluate(model, "val", device=device)
         score = metrics[task.metric] if higher_is_better else -metrics[task.metric]

@@ -15,7 +15,7 @@ from torch import nn
 
 from netadapt.errors import ModelError
 from netadapt.latency.shapes import ShapeSpace
-from netadapt.pruning.groups import channel_groups, prune_group
+from netadapt.pruning.groups import channel_groups, prune_group, shares_channel_axes
 
 __all__ = ["group_space"]
 
@@ -31,10 +31,7 @@ def group_space(model: nn.Module, example: torch.Tensor) -> ShapeSpace:
         producers.append(group.producers[0])
     names = [g.name for g in groups]
     reference = copy.deepcopy(model).cpu().eval()
-    # Where two groups share one layer's channel axis (a concatenation's consumer), cutting one moves the other's
-    # indices, so each cut needs a fresh analysis; elsewhere one analysis serves every cut.
-    axes = [axis for g in groups for axis in dict.fromkeys((m.module, m.action) for m in g.members)]
-    shared = len(axes) != len(set(axes))
+    shared = shares_channel_axes(groups)
 
     def build(widths: tuple[int, ...]) -> nn.Module:
         net = copy.deepcopy(reference)

@@ -232,6 +232,7 @@ class NetAdaptConfig:
     refine: RefineConfig = field(default_factory=RefineConfig)
     uniform_baseline: tuple[float, ...] = field(default=(), metadata={"min": 0, "min_exclusive": True, "max": 1})
     compare_uniform: bool = False
+    spread: bool = False
 
     def __post_init__(self):
         if self.refine.top == 1:
