@@ -102,3 +102,19 @@ def test_spread_is_refused_where_every_step_is_measured():
                                           r"Use resource.oracle: lut or macs \(resource.confirm: stop measures the "
                                           r"stop alone\), or spread: false$"):
         engine(cfg)
+
+
+def test_the_spread_step_competes_at_the_step_the_groups_make_after_halving(tmp_path):
+    # 30% of the network in one step, no group cut by more than a quarter at once: the step is halved (to 15%). The
+    # spread step is proposed at the halved target, not the whole step it alone could make.
+    settings = {"max_iterations": 1, "initial_reduction": 0.3, "max_cut": 0.25}
+    engine(toy_config(**settings)).run(tmp_path / "plain")
+    engine(toy_config(**settings, spread=True)).run(tmp_path / "spread")
+    plain = pd.read_csv(tmp_path / "plain" / "history.csv")
+    spread = pd.read_csv(tmp_path / "spread" / "history.csv")
+    proposals = pd.read_csv(tmp_path / "spread" / "proposals.csv")
+    initial = json.loads((tmp_path / "plain" / "summary.json").read_text())["resource_before"]
+    assert plain["target"][0] == pytest.approx(initial * 0.85)  # halved
+    assert spread["target"][0] == plain["target"][0]
+    row = proposals[proposals["group"] == SPREAD].iloc[0]
+    assert row["resource"] <= spread["target"][0]

@@ -98,8 +98,6 @@ class ProposalSearch:
                 if not self._no_worse(pruned, model, (iteration, group.name, choice.width)):
                     continue
             proposals.append(Proposal(iteration, group.name, index, choice.width, choice.resource))
-        if self.spread and sampler is None:
-            proposals += self._spread(model, groups, iteration, target, price)
         return proposals
 
     def _spread(self, model: nn.Module, groups: list[ChannelGroup], iteration: int, target: float,
@@ -137,6 +135,8 @@ class ProposalSearch:
             if proposals:
                 log(f"iteration {iteration}: no group can save {step:.4g} {self.oracle.unit}; step halved "
                     f"to {step / 2 ** halving:.4g} {self.oracle.unit}")
+        if self.spread and sampler is None:  # at the step the groups could make: the two kinds compete alike
+            proposals += self._spread(model, groups, iteration, target, self.pricer(model) or self._resource)
         return proposals, target
 
     def _resource(self, model: nn.Module) -> float:
