@@ -390,6 +390,7 @@ def test_reduction_noise_floor_scales_null_noise_by_each_measured_reduction():
     assert result.metrics("lut")["reduction_mape"] == pytest.approx(1.0)  # predicted 1.0 ms against paired 0.5
 
 
+@pytest.mark.slow  # times a fidelity run end to end: 10-18 s
 def test_fidelity_json_round_trip_and_rescore_with_another_table():
     from netadapt.latency.fidelity import FidelityResult, rescore, result_from_json, result_to_json
 

@@ -84,6 +84,7 @@ def test_the_measured_oracle_and_its_block_timer_run_under_openvino():
     assert "openvino" in oracle.target
 
 
+@pytest.mark.slow  # builds a whole table under OpenVINO: 10-18 s
 def test_a_table_built_under_openvino_records_the_runtime_and_prices_the_model(tmp_path):
     pytest.importorskip("openvino")
     from netadapt import create_model
