@@ -24,7 +24,6 @@ followed, whatever the candidate scores.
 from __future__ import annotations
 
 import argparse
-import copy
 import dataclasses
 import json
 import time
@@ -36,24 +35,15 @@ from torch import nn
 from netadapt.io import write_json_atomic
 from netadapt.oracles import create_oracle
 from netadapt.plugins.tasks import create_task
-from netadapt.pruning.finetune import finetune
 from netadapt.pruning.floors import WidthFloors
 from netadapt.pruning.groups import channel_groups
 from netadapt.pruning.iteration_proposals import OraclePricer
 from netadapt.pruning.proposal import IterationContext, Proposal, ProposalJob, evaluate_proposal, proposal_seed
-from netadapt.pruning.screening import reestimate_batchnorm, train_batches
-from netadapt.pruning.spread import spread_cut, spread_widths
+from netadapt.pruning.screening import screen
+from netadapt.pruning.spread import SPREAD, spread_widths
 from netadapt.runs.checkpoint import create_model
 from netadapt.runs.config import load_config
 from netadapt.runs.rundir import read_rows
-
-
-def screen_score(model: nn.Module, task, batches: list[torch.Tensor], metric: str) -> float:
-    """The run's screen: val metric after BatchNorm re-estimation on the screen's batches, no training (on a copy:
-    the fine-tune starts from the network as pruned)."""
-    scored = copy.deepcopy(model)
-    reestimate_batchnorm(scored, batches)
-    return float(task.evaluate(scored, "val")[metric])
 
 
 def main() -> None:
@@ -76,8 +66,8 @@ def main() -> None:
     if abs(initial - recorded) > 1e-6 * recorded:
         raise SystemExit(f"--table {args.table} prices the reference at {initial:.4f} {oracle.unit}, the run at "
                          f"{recorded:.4f}: not the table the run searched on")
-    batches = train_batches(task, na.short_term.batch_size, na.bn_batches, cfg.seed)
     floors = WidthFloors.of(na, reference, example)
+    higher = getattr(task, "higher_is_better", {}).get(metric, True)
     pricer = OraclePricer(oracle, example)
 
     def price_of(model: nn.Module):
@@ -101,11 +91,10 @@ def main() -> None:
             row["spread"] = None
         else:
             widths, cost = found
-            model = spread_cut(parent, example, widths, groups)[0]
-            screened = screen_score(model, task, batches, metric)
-            finetune(model, task, na.short_term, seed=proposal_seed(cfg.seed, i, len(groups)),
-                     workers=cfg.data.workers, progress=False, teacher=parent)
-            val = float(task.evaluate(model, "val")[metric])
+            spread = Proposal(i, SPREAD, len(groups), 0, cost, tuple(widths.items()))
+            screened = screen(parent, groups, [spread], task, na, cfg.seed, "cpu", higher, example)[spread][0]
+            job = ProposalJob(spread, None, proposal_seed(cfg.seed, i, spread.group_index))
+            val = float(evaluate_proposal(job, IterationContext(parent=parent, config=cfg, task=task)).metrics[metric])
             row["spread"] = {"widths": widths, "cut": {g.name: g.width - widths[g.name] for g in groups},
                              "resource": cost,
                              "screen_score": screened,

@@ -23,6 +23,7 @@ from torch import nn
 from netadapt.errors import ConfigError, RunError
 from netadapt.pruning.floors import WidthFloors
 from netadapt.pruning.groups import ChannelGroup, channel_groups, keep_indices, prune_group, shares_channel_axes
+from netadapt.pruning.uniform import uniform_widths
 from netadapt.runs.config import NetAdaptConfig
 
 __all__ = ["SPREAD", "is_spread", "check_spread", "spread_widths", "spread_cut", "restore_spread"]
@@ -47,14 +48,12 @@ def check_spread(settings: NetAdaptConfig, measured: bool, confirms_steps: bool)
 
 
 def _scaled(groups: list[ChannelGroup], scale: float, granularity: int, floors: WidthFloors) -> dict[str, int]:
-    """Every group's width times `scale`, rounded to its grid, no narrower than one iteration may cut it, at most
-    its current width."""
+    """Every group's width times `scale` on its grid (`uniform_widths`), no narrower than one iteration may cut it."""
     widths = {}
     for g in groups:
         grid = math.lcm(granularity, g.multiple_of)
         narrowest = math.ceil(max(floors.narrowest(g), grid) / grid) * grid
-        target = int(round(g.width * scale / grid)) * grid
-        widths[g.name] = min(g.width, max(narrowest, target))
+        widths.update(uniform_widths({g.name: g.width}, scale, grid, narrowest))
     return widths
 
 
@@ -79,12 +78,7 @@ def spread_widths(model: nn.Module, groups: list[ChannelGroup], example: torch.T
             best, lo = widths, mid
         else:
             hi = mid
-    if best is None:
-        narrowest = _scaled(groups, 0.0, granularity, floors)
-        if cost(narrowest) > target:
-            return None
-        best = narrowest
-    if all(best[g.name] == g.width for g in groups):
+    if best is None or all(best[g.name] == g.width for g in groups):  # the last probe is every group at its floor
         return None
     return best, cost(best)
 
