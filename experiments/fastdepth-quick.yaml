@@ -1,9 +1,10 @@
 # FastDepth pruned with NetAdapt end to end in a few minutes on a 2-core CPU: the flagship's pipeline
 # (experiments/fastdepth.yaml) on fewer, larger steps. The shipped reference network, 224x224, the CPU
 # latency-table oracle, budget 55% of the initial latency in steps of 8% (decaying by 0.96), no iteration taking
-# more than a fifth of a group's channels (a step no group can make within that is halved), screening to the
-# best 2 proposals, 5-step distilled short-term fine-tunes, a 200-step long-term fine-tune; the end-to-end timing
-# of reference and result takes 200 interleaved calls each, as this shared machine is noisy.
+# more than a third of a group's channels (a step no group can make within that is halved), one more proposal
+# per iteration that spreads the step over every group, screening to the best 2 proposals, 5-step distilled
+# short-term fine-tunes, a 200-step long-term fine-tune; the end-to-end timing of reference and result takes 200
+# interleaved calls each, as this shared machine is noisy.
 name: fastdepth-quick
 seed: 0
 device: auto
@@ -37,8 +38,9 @@ netadapt:
   min_channels: 8
   initial_reduction: 0.08
   decay: 0.96
-  max_iterations: 40  # the budget is met after about 32 (docs/studies/quick-levers.md)
-  max_cut: 0.2  # docs/studies/quick-levers.md: larger cuts fall below uniform scaling after 5 steps
+  max_iterations: 25  # the budget is met after 12-13 (docs/studies/quick-levers.md)
+  max_cut: 0.33  # docs/studies/quick-levers.md: without the spread step, larger cuts fall below uniform scaling
+  spread: true  # the step spread over every group, beside the per-group proposals (docs/netadapt.md)
   selection: accuracy
   top_k: 2
   bn_batches: 2
