@@ -38,7 +38,7 @@ netadapt:
   min_channels: 8
   initial_reduction: 0.08
   decay: 0.96
-  max_iterations: 25  # the budget is met after 12-13 (docs/studies/quick-levers.md)
+  max_iterations: 25  # the budget is met after 11-13 (docs/studies/quick-levers.md)
   max_cut: 0.33  # docs/studies/quick-levers.md: without the spread step, larger cuts fall below uniform scaling
   spread: true  # the step spread over every group, beside the per-group proposals (docs/netadapt.md)
   selection: accuracy
