@@ -101,12 +101,49 @@ def test_cache_round_trip_is_identical(tmp_path):
     first = cached[1]
     files = sorted(p.name for p in tmp_path.iterdir())
     assert files == [f"synthetic-v{synthetic.RENDERER_VERSION}-seed3-val-{H}x{W}-0000001.npz"]
-    again = cached[1]  # read back from the file
+    again = SyntheticScenes(  # read back from the file
+        "val", (H, W), num_samples=2, seed=3, return_classes=True, cache_dir=str(tmp_path)
+    )[1]
     fresh = SyntheticScenes("val", (H, W), num_samples=2, seed=3, return_classes=True)[1]
     for a, b, c in zip(first, again, fresh):
         assert torch.equal(a, b) and torch.equal(a, c)
     depth_view = SyntheticScenes("val", (H, W), num_samples=2, seed=3, cache_dir=str(tmp_path))[1]
     assert torch.equal(depth_view[1], torch.from_numpy(render_split_sample(3, "val", 1, H, W).depth))
+
+
+def test_held_out_items_are_rendered_once_and_train_items_every_time(monkeypatch):
+    calls = []
+
+    def counted(seed, split, index, height, width):
+        calls.append((split, index))
+        return render_split_sample(seed, split, index, height, width)
+
+    monkeypatch.setattr(synthetic, "render_split_sample", counted)
+    val = SyntheticScenes("val", (H, W), num_samples=2)
+    first, again = val[1], val[1]
+    assert calls == [("val", 1)]
+    assert all(torch.equal(a, b) for a, b in zip(first, again))
+    again[0].zero_()  # an item handed out is the caller's own
+    assert torch.equal(val[1][0], first[0])
+    train = SyntheticScenes("train", (H, W), num_samples=2)
+    train[0], train[0]
+    assert calls == [("val", 1), ("train", 0), ("train", 0)]
+
+
+def test_held_out_items_beyond_the_memory_limit_are_rendered_each_time(monkeypatch):
+    calls = []
+
+    def counted(seed, split, index, height, width):
+        calls.append(index)
+        return render_split_sample(seed, split, index, height, width)
+
+    monkeypatch.setattr(synthetic, "render_split_sample", counted)
+    one_item = 3 * H * W * 4 + H * W * 4  # rgb and depth, float32
+    monkeypatch.setattr(synthetic, "HELD_OUT_MEMORY_BYTES", one_item)
+    test = SyntheticScenes("test", (H, W), num_samples=2)
+    for _ in range(2):
+        test[0], test[1]
+    assert calls == [0, 1, 1]
 
 
 def test_corrupt_cache_file_is_a_data_error(tmp_path):

@@ -681,8 +681,16 @@ def render_split_sample(seed: int, split: str, index: int, height: int, width: i
     return render_scene(scene_seed(seed, split, index), height, width)
 
 
+# A held-out split is read in full at every evaluation (NetAdapt scores every proposal on val), so a data set keeps
+# the items of one it has rendered, up to this many bytes; the rest of a larger split is rendered each time. Train
+# samples are drawn at random and are not kept.
+HELD_OUT_MEMORY_BYTES = 256 * 2**20
+
+
 class SyntheticScenes(Dataset):
-    """num_samples rendered rooms of one split: (rgb [3,H,W], depth [1,H,W]) or (rgb, classes [H,W]) pairs."""
+    """num_samples rendered rooms of one split: (rgb [3,H,W], depth [1,H,W]) or (rgb, classes [H,W]) pairs.
+
+    Items of the val and test splits are kept in memory once rendered (up to HELD_OUT_MEMORY_BYTES)."""
 
     def __init__(
         self,
@@ -710,6 +718,8 @@ class SyntheticScenes(Dataset):
         self.cache_dir = cache_dir
         if cache_dir is not None:
             os.makedirs(cache_dir, exist_ok=True)
+        self._kept: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+        self._kept_bytes = 0
 
     def __len__(self) -> int:
         return self.num_samples
@@ -717,8 +727,16 @@ class SyntheticScenes(Dataset):
     def __getitem__(self, index: int) -> tuple[torch.Tensor, torch.Tensor]:
         if not 0 <= index < self.num_samples:
             raise IndexError(f"synthetic {self.split} index {index} is out of range [0, {self.num_samples})")
-        sample = self.sample(int(index))
+        index = int(index)
+        if index in self._kept:
+            rgb, target = self._kept[index]
+            return torch.from_numpy(rgb.copy()), torch.from_numpy(target.copy())
+        sample = self.sample(index)
         target = sample.classes if self.return_classes else sample.depth
+        size = sample.rgb.nbytes + target.nbytes
+        if self.split != "train" and self._kept_bytes + size <= HELD_OUT_MEMORY_BYTES:
+            self._kept[index] = (sample.rgb.copy(), target.copy())
+            self._kept_bytes += size
         return torch.from_numpy(sample.rgb), torch.from_numpy(target)
 
     def sample(self, index: int) -> SceneSample:
