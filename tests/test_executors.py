@@ -18,9 +18,12 @@ from netadapt import NetAdapt, create_model, create_oracle, create_task, load_co
 from netadapt.errors import ConfigError
 from netadapt.oracles.macs import MacsOracle
 from netadapt.plugins.executors import create_executor
+from netadapt.pruning.batchnorm import reestimate_batchnorm, train_batches
 from netadapt.pruning.executors import SequentialExecutor
+from netadapt.pruning.finetune import finetune
 from netadapt.pruning.groups import channel_groups
 from netadapt.pruning.proposal import IterationContext, Proposal, ProposalJob, evaluate_proposal
+from netadapt.pruning.uniform_baselines import uniform_baseline
 from netadapt.runs.config import ExecutorConfig, config_from_dict
 
 EXAMPLE = torch.randn(1, 3, 16, 16)
@@ -150,6 +153,39 @@ def test_the_ray_executor_refuses_cuda_without_gpus():
     cfg = config_from_dict({"device": "cuda", "executor": {"name": "ray"}})
     with pytest.raises(ConfigError, match=r"executor.num_gpus: 0, but device=cuda"):
         create_executor(cfg)
+
+
+def batchnorm_statistics(model):
+    return [t for name, t in model.state_dict().items() if name.endswith(("running_mean", "running_var"))]
+
+
+def test_reestimate_bn_scores_a_fine_tuned_proposal_on_the_screens_batchnorm_statistics(tmp_path):
+    torch.manual_seed(0)
+    parent, task = TinyEncoderDecoder(), ToyTask()
+    group = channel_groups(parent, EXAMPLE)[0]
+    job = ProposalJob(Proposal(0, group.name, 0, group.width - 8, 0.0), group, seed=7)
+    plain = evaluate_proposal(job, IterationContext(parent, toy_config(bn_batches=2), task))
+    cfg = toy_config(bn_batches=2, reestimate_bn=True)
+    scored = evaluate_proposal(job, IterationContext(parent, cfg, task))
+    weights = [name for name in scored.model.state_dict() if not name.endswith(("running_mean", "running_var",
+                                                                                 "num_batches_tracked"))]
+    assert all(torch.equal(scored.model.state_dict()[n], plain.model.state_dict()[n]) for n in weights)
+    assert not all(torch.equal(a, b) for a, b in zip(batchnorm_statistics(scored.model),
+                                                     batchnorm_statistics(plain.model)))
+    reestimate_batchnorm(plain.model, train_batches(task, 8, 2, cfg.seed))  # the screen's batches
+    assert all(torch.equal(a, b) for a, b in zip(batchnorm_statistics(scored.model),
+                                                 batchnorm_statistics(plain.model)))
+    assert scored.metrics == task.evaluate(plain.model, "val")
+    # The trajectory's uniform points are scored the same way.
+    rows = {}
+    for setting in (False, True):
+        torch.manual_seed(0)
+        reference = TinyEncoderDecoder()
+        cfg = toy_config(bn_batches=2, reestimate_bn=setting, uniform_baseline=[0.5])
+        path = tmp_path / f"baseline-{setting}.csv"
+        rows[setting] = uniform_baseline(path, reference, EXAMPLE, cfg, task, torch.device("cpu"), finetune,
+                                         1.0, lambda m: 0.5, None)[0]
+    assert rows[True]["val_score"] != rows[False]["val_score"]
 
 
 # ----- on a local Ray instance ----------------------------------------------------------------------------------

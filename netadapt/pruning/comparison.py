@@ -13,9 +13,9 @@ import torch
 from torch import nn
 
 from netadapt.errors import RunError
+from netadapt.pruning.batchnorm import reestimate_batchnorm, train_batches
 from netadapt.pruning.checkpointed import checkpointed_finetune
 from netadapt.pruning.restore import restore_pruned
-from netadapt.pruning.screening import reestimate_batchnorm, train_batches
 from netadapt.runs.checkpoint import read_checkpoint
 
 __all__ = ["BN_ONLY_BATCHES", "Candidate", "FINAL_NAME", "batchnorm_only", "fine_tuned", "iteration_network",

@@ -28,6 +28,7 @@ from netadapt.latency.fingerprint import device_fingerprint
 from netadapt.latency.paired import PairedRule, PairedSampler
 from netadapt.plugins.executors import create_executor
 from netadapt.plugins.oracles import create_oracle, oracle_target
+from netadapt.pruning.batchnorm import reestimate_batchnorm
 from netadapt.pruning.budget_check import check_budget
 from netadapt.pruning.checkpointed import checkpointed_finetune
 from netadapt.pruning.confirmation import (
@@ -71,7 +72,7 @@ from netadapt.pruning.restore import (
     state_hash,
 )
 from netadapt.pruning.schedule import ReductionSchedule
-from netadapt.pruning.screening import recoveries, reestimate_batchnorm, screen, to_fine_tune
+from netadapt.pruning.screening import recoveries, screen, to_fine_tune
 from netadapt.pruning.ship import FineTuneSteps, ship_verdict
 from netadapt.pruning.spread import check_spread
 from netadapt.pruning.uniform_baselines import fine_tuned_counterpart, uniform_baseline

@@ -19,6 +19,7 @@ from torch import nn
 
 from netadapt.errors import ConfigError
 from netadapt.plugins.tasks import create_task
+from netadapt.pruning.batchnorm import scored_statistics
 from netadapt.pruning.finetune import finetune, resolve_device
 from netadapt.pruning.groups import ChannelGroup, keep_indices, pruned_copy
 from netadapt.pruning.spread import spread_cut
@@ -95,7 +96,8 @@ def proposal_seed(run_seed: int, iteration: int, group_index: int) -> int:
 
 def evaluate_proposal(job: ProposalJob, context: IterationContext) -> ProposalOutcome:
     """Prune a copy of the parent (L2 norm), short-term fine-tune it with the job's seed (distilling from the
-    parent where `short_term.distill` says so) for the job's steps, score it on `val`."""
+    parent where `short_term.distill` says so) for the job's steps, re-estimate its BatchNorm statistics where
+    `netadapt.reestimate_bn` says so, score it on `val`."""
     start = time.perf_counter()
     cfg = context.config
     task = context.task if context.task is not None else config_task(cfg)
@@ -107,6 +109,7 @@ def evaluate_proposal(job: ProposalJob, context: IterationContext) -> ProposalOu
         recipe = dataclasses.replace(recipe, steps=job.steps)
     finetune(model, task, recipe, device=device, seed=job.seed, workers=cfg.data.workers, progress=False,
              teacher=context.parent)
+    scored_statistics(model, task, cfg, device)
     metrics = task.evaluate(model, "val", device=device)
     return ProposalOutcome(metrics=metrics, model=model.cpu(), seconds=time.perf_counter() - start)
 

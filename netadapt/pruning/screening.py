@@ -14,42 +14,13 @@ from typing import Any
 
 import torch
 from torch import nn
-from torch.utils.data import DataLoader
 
+from netadapt.pruning.batchnorm import reestimate_batchnorm, train_batches
 from netadapt.pruning.groups import ChannelGroup
 from netadapt.pruning.proposal import Proposal
 from netadapt.runs.config import NetAdaptConfig
 
-__all__ = ["reestimate_batchnorm", "train_batches", "screen", "recoveries", "to_fine_tune"]
-
-
-def reestimate_batchnorm(model: nn.Module, batches: list[torch.Tensor]) -> None:
-    """Recompute BatchNorm running statistics on `batches` (cumulative average), weights untouched."""
-    norms = [m for m in model.modules() if isinstance(m, nn.modules.batchnorm._BatchNorm)]
-    saved = [m.momentum for m in norms]
-    for m in norms:
-        m.reset_running_stats()
-        m.momentum = None
-    model.train()
-    with torch.no_grad():
-        for x in batches:
-            model(x)
-    for m, momentum in zip(norms, saved):
-        m.momentum = momentum
-    model.eval()
-
-
-def train_batches(task: Any, batch_size: int, count: int, seed: int, device: torch.device | str = "cpu"
-                  ) -> list[torch.Tensor]:
-    """The inputs of the first `count` shuffled train batches drawn with `seed`: what BatchNorm is re-estimated on."""
-    loader = DataLoader(task.dataset("train"), batch_size=batch_size, shuffle=True,
-                        generator=torch.Generator().manual_seed(seed))
-    batches = []
-    for rgb, _ in loader:
-        batches.append(rgb.to(device))
-        if len(batches) >= count:
-            break
-    return batches
+__all__ = ["screen", "recoveries", "to_fine_tune"]
 
 
 def screen(parent: nn.Module, groups: list[ChannelGroup], proposals: list[Proposal], task: Any,

@@ -13,6 +13,7 @@ import torch
 from torch import nn
 
 from netadapt.latency.paired import PairedSampler
+from netadapt.pruning.batchnorm import scored_statistics
 from netadapt.pruning.proposal import proposal_seed
 from netadapt.pruning.ship import FineTuneSteps, measured_match, uniform_counterpart
 from netadapt.pruning.uniform import uniformly_pruned
@@ -39,6 +40,7 @@ def uniform_baseline(path: Path, reference: nn.Module, example: torch.Tensor, cf
         model = uniformly_pruned(reference, example, scale, na.granularity, na.min_channels, exclude=na.exclude)
         train(model, task, na.short_term, device=device, seed=proposal_seed(cfg.seed, 10_000, index),
               workers=cfg.data.workers, progress=False, teacher=reference)
+        scored_statistics(model, task, cfg, device)  # as a proposal is scored
         metrics = task.evaluate(model, "val", device=device)
         if checker is not None:
             sampler = sampler or checker()

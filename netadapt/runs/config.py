@@ -223,6 +223,7 @@ class NetAdaptConfig:
     selection: Literal["accuracy", "accuracy_per_resource"] = "accuracy"
     top_k: int | None = field(default=None, metadata={"min": 1})
     bn_batches: int = field(default=8, metadata={"min": 1})
+    reestimate_bn: bool = False
     screen_recovery: bool = False
     explore: int = field(default=0, metadata={"min": 0})
     exclude: tuple[str, ...] = ()
