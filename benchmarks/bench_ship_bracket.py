@@ -28,6 +28,7 @@ import time
 from pathlib import Path
 
 import torch
+from torch import nn
 
 from netadapt.app.export import checkpoint_model
 from netadapt.io import write_json_atomic
@@ -36,6 +37,7 @@ from netadapt.latency.quiet import wait_until_quiet
 from netadapt.oracles.latency import LatencyOracle
 from netadapt.plugins.tasks import create_task
 from netadapt.pruning.finetune import finetune, resolve_device
+from netadapt.pruning.groups import group_widths
 from netadapt.pruning.ship import FineTuneSteps
 from netadapt.pruning.uniform import uniformly_pruned
 from netadapt.runs.config import load_config
@@ -56,6 +58,18 @@ def at_latency(points: list[tuple[float, float]], latency: float) -> tuple[float
     return m0 + (m1 - m0) * (latency - l0) / (l1 - l0), l0 <= latency <= l1
 
 
+# A uniform factor a grid step lower narrows every group by a few percent, except where a narrow group rounds down
+# a whole grid step (24 -> 16 channels at full resolution, near x0.63 of FastDepth): there the curve jumps.
+CLIFF_CUT = 0.2
+
+
+def cliff(first: nn.Module, second: nn.Module, example: torch.Tensor) -> str:
+    """The groups `second` narrows by more than CLIFF_CUT of `first`'s width ("encoder.0 24 -> 16, ..."), or ""."""
+    before, after = group_widths(first, example), group_widths(second, example)
+    return ", ".join(f"{name} {before[name]} -> {after[name]}" for name in before
+                     if after[name] < (1 - CLIFF_CUT) * before[name])
+
+
 def bracket(run: Path, sittings: int, step: float, toward: str = "auto") -> dict:
     cfg = load_config(run / "config.yaml")
     summary = json.loads((run / "summary.json").read_text())
@@ -72,6 +86,14 @@ def bracket(run: Path, sittings: int, step: float, toward: str = "auto") -> dict
     first = timed(timer, [reference.eval(), final.eval(), uniform.eval()], 1)[0]
     slower = first[2] < first[1] if toward == "auto" else toward == "slower"  # auto: the other side of the final
     other = round(scale + step if slower else scale - step, 4)
+    second = uniformly_pruned(reference, example, other, na.granularity, na.min_channels, exclude=na.exclude)
+    jump = cliff(uniform, second, example)
+    if toward == "auto" and not slower and jump:
+        other = round(scale + step, 4)
+        print(f"{run}: uniform x{scale - step:g} would cut {jump}: the uniform curve jumps there, so its "
+              f"line to x{scale:g} says nothing of the final's latency; taking the slower side, x{other:g}",
+              flush=True)
+        second = uniformly_pruned(reference, example, other, na.granularity, na.min_channels, exclude=na.exclude)
     steps = FineTuneSteps.of(na, summary["iterations"])
     recipe = steps.uniform_recipe(na.long_term)
     print(f"{run}: uniform x{scale:g} measured {first[2] / first[1]:.3f} of the final network; fine-tuning "
@@ -86,7 +108,6 @@ def bracket(run: Path, sittings: int, step: float, toward: str = "auto") -> dict
                  progress=True, teacher=reference.to(device), desc=desc)
         return task.evaluate(model, "test", device=device)[metric]
 
-    second = uniformly_pruned(reference, example, other, na.granularity, na.min_channels, exclude=na.exclude)
     second_test = fine_tuned(second, f"uniform x{other:g}")
     uniform_test = summary["ship"]["uniform"]["test"]
     given = summary["ship"].get("steps", {}).get("uniform", na.long_term.steps)  # a run before equal steps: long-term

@@ -100,3 +100,21 @@ def test_the_ship_bracket_reads_each_uniform_network_at_its_latency_ratio_to_the
     assert row["bracketed"] and row["uniform_at_final_latency"] == pytest.approx(0.785)
     assert row["netadapt_minus_uniform"] == pytest.approx(0.015)
     assert row["speedup"] == pytest.approx(2.0)
+
+
+def test_the_ship_bracket_names_the_groups_where_the_uniform_curve_jumps():
+    import importlib.util
+
+    import torch
+    from toys import TinyEncoderDecoder
+
+    from netadapt.pruning.uniform import uniformly_pruned
+
+    spec = importlib.util.spec_from_file_location("bench_ship_bracket", BENCHMARKS / "bench_ship_bracket.py")
+    bench = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(bench)
+    example = torch.zeros(1, 3, 16, 16)
+    reference = TinyEncoderDecoder(width=16)  # groups of 16 (enc1 with the head's input) and 32 channels
+    first, near, past = (uniformly_pruned(reference, example, f, 8, 8) for f in (0.8, 0.78, 0.7))
+    assert bench.cliff(first, near, example) == ""  # 16 and 24 channels both times
+    assert bench.cliff(first, past, example) == "enc1.0+dec1.0 16 -> 8"
