@@ -87,8 +87,7 @@ def bracket(run: Path, sittings: int, step: float, toward: str = "auto") -> dict
     slower = first[2] < first[1] if toward == "auto" else toward == "slower"  # auto: the other side of the final
     other = round(scale + step if slower else scale - step, 4)
     second = uniformly_pruned(reference, example, other, na.granularity, na.min_channels, exclude=na.exclude)
-    jump = cliff(uniform, second, example)
-    if toward == "auto" and not slower and jump:
+    if toward == "auto" and not slower and (jump := cliff(uniform, second, example)):
         other = round(scale + step, 4)
         print(f"{run}: uniform x{scale - step:g} would cut {jump}: the uniform curve jumps there, so its "
               f"line to x{scale:g} says nothing of the final's latency; taking the slower side, x{other:g}",

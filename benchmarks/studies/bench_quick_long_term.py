@@ -23,17 +23,21 @@ import argparse
 import dataclasses
 import json
 import statistics
+import sys
 import time
 from pathlib import Path
 
-import torch
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # benchmarks/: the bracket's reading
 
-from netadapt.app.export import checkpoint_model
-from netadapt.io import write_json_atomic
-from netadapt.plugins.tasks import create_task
-from netadapt.pruning.finetune import finetune, resolve_device
-from netadapt.pruning.uniform import uniformly_pruned
-from netadapt.runs.config import load_config
+import torch  # noqa: E402
+from bench_ship_bracket import at_latency  # noqa: E402
+
+from netadapt.app.export import checkpoint_model  # noqa: E402
+from netadapt.io import write_json_atomic  # noqa: E402
+from netadapt.plugins.tasks import create_task  # noqa: E402
+from netadapt.pruning.finetune import finetune, resolve_device  # noqa: E402
+from netadapt.pruning.uniform import uniformly_pruned  # noqa: E402
+from netadapt.runs.config import load_config  # noqa: E402
 
 
 def last_iteration(run: Path) -> Path:
@@ -42,12 +46,6 @@ def last_iteration(run: Path) -> Path:
     if not found:
         raise SystemExit(f"{run}: no checkpoints/iter-*.pt (the run's checkpoints are needed)")
     return found[-1]
-
-
-def at_latency(points: list[tuple[float, float]], latency: float) -> tuple[float, bool]:
-    """The metric of the line through two (latency, metric) points at `latency`, and whether they bracket it."""
-    (l0, m0), (l1, m1) = sorted(points)
-    return m0 + (m1 - m0) * (latency - l0) / (l1 - l0), l0 <= latency <= l1
 
 
 def lead_at(run: Path, row: dict, long_term_steps: int) -> dict:

@@ -44,8 +44,8 @@ def train_batches(task: Any, batch_size: int, count: int, seed: int, device: tor
 def scored_statistics(model: nn.Module, task: Any, cfg: Any, device: torch.device | str = "cpu") -> None:
     """With `netadapt.reestimate_bn`, `model`'s BatchNorm statistics re-estimated on the screen's batches
     (`netadapt.bn_batches` train batches of the short-term batch size, drawn with the run's seed) after a
-    short-term fine-tune: a few steps at BatchNorm momentum 0.1 leave statistics part the parent's and part those
-    of a few batches, which scores a cut that changes many layers (a spread step) lower than it is."""
+    short-term fine-tune, whose few steps at BatchNorm momentum 0.1 leave statistics part the parent's and part
+    those of single batches."""
     na = cfg.netadapt
     if na.reestimate_bn:
         reestimate_batchnorm(model, train_batches(task, na.short_term.batch_size, na.bn_batches, cfg.seed, device))
