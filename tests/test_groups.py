@@ -17,7 +17,7 @@ from netadapt.pruning.groups import (
     pruned_copy,
     pruned_to_widths,
 )
-from netadapt.runs.config import config_from_dict
+from netadapt.runs.config import config_from_dict, load_config
 
 X = torch.randn(1, 3, 64, 64)
 
@@ -218,6 +218,43 @@ def test_views_slices_and_pads_that_keep_the_channel_axis_are_channel_wise():
     assert group.width == 8 and set(group.layers) == {"conv", "head"}
     pruned = pruned_copy(model, group, 4)
     assert pruned(X).shape == model(X).shape and pruned.conv.out_channels == 4 and pruned.head.in_channels == 4
+
+
+def _cut_one_at_a_time(model, widths):
+    """pruned_to_widths as it would be with the groups analysed again after every cut."""
+    clone = copy.deepcopy(model)
+    for name, width in widths.items():
+        prune_group(clone, {g.name: g for g in channel_groups(clone, X)}[name], width)
+    return clone
+
+
+def unet():
+    return create_model(load_config("experiments/unet-seg-quick.yaml"))
+
+
+@pytest.mark.parametrize("make, analyses", [(fastdepth, "once"), (unet, "after every cut")])
+def test_pruned_to_widths_analyses_again_only_where_a_cut_moves_another_groups_indices(make, analyses, monkeypatch):
+    # FastDepth's groups share no layer's channel axis; the UNet's concatenations do (shares_channel_axes).
+    model = make()
+    for name, module in model.named_modules():  # unequal filters, so each cut keeps channels by their norms
+        if isinstance(module, nn.Conv2d):
+            torch.manual_seed(sum(map(ord, name)))
+            module.weight.data = torch.randn_like(module.weight)
+    groups = channel_groups(model, X)
+    widths = {g.name: g.width // 2 for g in groups[1::3]}
+    expected = _cut_one_at_a_time(model, widths)
+    calls = []
+    real = channel_groups
+
+    def counted(*args, **kwargs):
+        calls.append(1)
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr("netadapt.pruning.groups.channel_groups", counted)
+    pruned = pruned_to_widths(model, X, widths)
+    assert len(calls) == (1 if analyses == "once" else 1 + len(widths))
+    got, want = pruned.state_dict(), expected.state_dict()
+    assert got.keys() == want.keys() and all(torch.equal(got[k], want[k]) for k in want)
 
 
 def test_a_view_that_moves_channels_is_refused_naming_the_layer_before_it():

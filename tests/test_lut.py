@@ -234,6 +234,23 @@ def test_the_pricer_prices_every_pruned_descendant_as_tracing_does_and_the_searc
         [search_width(model, g, target, oracle.resource, 8, 8) for g in groups]
 
 
+def test_an_iterations_parent_is_checked_against_the_template_once_however_often_it_is_priced(monkeypatch):
+    import torch
+
+    from netadapt.pruning.iteration_proposals import OraclePricer
+
+    cfg = tiny_config()
+    oracle = tiny_lut_oracle(cfg)
+    checks = []
+    real = oracle.pricer_for
+    monkeypatch.setattr(oracle, "pricer_for", lambda model: checks.append(model) or real(model))
+    pricer = OraclePricer(oracle, torch.zeros(1, 3, 64, 64))
+    parent, child = create_model(cfg), create_model(cfg)
+    assert pricer(parent) is pricer(parent) is not None  # the step, a halved step, the spread step: one export
+    assert pricer(child) is not None and pricer(parent) is not None
+    assert checks == [parent, child, parent]  # only the last network's price is kept
+
+
 def test_no_pricer_for_a_model_the_template_does_not_describe():
     from torch import nn
 

@@ -296,13 +296,14 @@ class NetAdapt:
         final_test = self.task.evaluate(current, "test", device=self.device)
         export_final(rd, reference, current, prune_history, self.cfg.input_size, example, self.device)
         checker = None if self._paired is None else (lambda: reference_checker(reference, self.oracle, self._paired))
+        pruned_price = self._proposals.pricer(reference) or self._resource  # the reference's pruned copies
         baseline = uniform_baseline(rd.file("baseline.csv"), reference, example, self.cfg, self.task, self.device,
-                                    finetune, initial, self._resource, checker)
+                                    finetune, initial, pruned_price, checker)
         uniform = None
         steps = FineTuneSteps.of(self.na, len(prune_history))
         timer = create_oracle(self.cfg, "latency")  # the end-of-run timing: this machine, the configured runtime
         if self.na.compare_uniform:  # priced as the final network is, or by an absolute price on a measured oracle
-            price = self._search.price(current) if self._search is not None else self._resource
+            price = self._search.price(current) if self._search is not None else pruned_price
             uniform = fine_tuned_counterpart(reference, current, example, self.cfg, self.task, self.device, finetune,
                                              price, steps, self.progress, self._log,
                                              self._latency_ratio(timer, current))

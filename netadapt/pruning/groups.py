@@ -653,12 +653,15 @@ def pruned_to_widths(model: nn.Module, example_inputs: torch.Tensor | Sequence,
     error that lists them.
     """
     clone = copy.deepcopy(model)
-    groups = {g.name: g for g in channel_groups(clone, example_inputs)}
+    found = channel_groups(clone, example_inputs)
+    shared = shares_channel_axes(found)
+    groups = {g.name: g for g in found}
     for name, width in widths.items():
         if name not in groups:
             raise ModelError(f"pruned_to_widths: no channel group {name!r} in this model; its groups: "
                              f"{', '.join(groups)}")
         if width < groups[name].width:
             prune_group(clone, groups[name], width)
-            groups = {g.name: g for g in channel_groups(clone, example_inputs)}  # members refer to the old layers
+            if shared:  # a cut moved another group's indices on a shared axis: analyse again
+                groups = {g.name: g for g in channel_groups(clone, example_inputs)}
     return clone

@@ -33,15 +33,23 @@ class OraclePricer:
     """The oracle's fast price for a network and its pruned copies, where it has one (a lut oracle's template).
 
     An oracle whose `pricer_for` takes `space` gets the channel-group shape space of the first network it is
-    asked about (the reference), made once: how a table prices a model its config cannot rebuild.
+    asked about (the reference), made once: how a table prices a model its config cannot rebuild. The last
+    network's price is kept (the network itself is held, so no other one can come at its address): an iteration
+    asks for its parent's up to three times, and each answer costs an export of the network.
     """
 
     def __init__(self, oracle: Oracle, example: torch.Tensor):
         self.oracle = oracle
         self.example = example
         self._space = None
+        self._last: tuple[nn.Module, Callable[[nn.Module], float] | None] | None = None
 
     def __call__(self, model: nn.Module) -> Callable[[nn.Module], float] | None:
+        if self._last is None or self._last[0] is not model:
+            self._last = (model, self._price(model))
+        return self._last[1]
+
+    def _price(self, model: nn.Module) -> Callable[[nn.Module], float] | None:
         pricer_for = getattr(self.oracle, "pricer_for", None)
         if pricer_for is None:
             return None
