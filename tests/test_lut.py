@@ -234,6 +234,39 @@ def test_the_pricer_prices_every_pruned_descendant_as_tracing_does_and_the_searc
         [search_width(model, g, target, oracle.resource, 8, 8) for g in groups]
 
 
+def test_the_width_search_prices_its_probes_from_widths_and_finds_what_a_copy_at_every_probe_finds(monkeypatch):
+    import torch
+
+    from netadapt.oracles.lut import WidthsPrice
+    from netadapt.pruning import search
+    from netadapt.pruning.groups import channel_groups
+
+    cfg = tiny_config()
+    oracle = tiny_lut_oracle(cfg)
+    model = create_model(cfg)
+    price = oracle.pricer_for(model)
+    assert isinstance(price, WidthsPrice)
+    groups = channel_groups(model, torch.zeros(1, 3, 64, 64))
+    target = oracle.resource(model) * 0.97
+    copies = []
+    real = search.pruned_copy
+    monkeypatch.setattr(search, "pruned_copy", lambda *args: copies.append(args[2]) or real(*args))
+    by_widths = [search.search_width(model, g, target, price, 8, 8) for g in groups]
+    pruned = len(copies)
+    by_copies = [search.search_width(model, g, target, lambda m: price(m), 8, 8) for g in groups]  # no of_widths
+    assert by_widths == by_copies and any(c is not None for c in by_copies)
+    assert pruned == sum(c is not None for c in by_widths) < len(copies) - pruned  # only the width found is cut
+
+    class Wrong:  # prices every width as free: the width found is checked on its copy, and the search runs again
+        __call__ = staticmethod(price)
+
+        @staticmethod
+        def of_widths(widths):
+            return 0.0
+
+    assert [search.search_width(model, g, target, Wrong(), 8, 8) for g in groups] == by_copies
+
+
 def test_an_iterations_parent_is_checked_against_the_template_once_however_often_it_is_priced(monkeypatch):
     import torch
 

@@ -19,7 +19,7 @@ from netadapt.latency.table import LatencyTable
 from netadapt.latency.table_cache import AUTO, foreign_table_note, same_device, table_for_this_machine
 from netadapt.plugins.oracles import register_oracle
 
-__all__ = ["LutOracle", "load_table_for"]
+__all__ = ["LutOracle", "WidthsPrice", "load_table_for"]
 
 
 @dataclass
@@ -83,7 +83,7 @@ class LutOracle:
             return None
         actual = trace_signatures(model, self.input_size)
         if template is not None and template.signatures_for(tuple(widths)) == actual:
-            return lambda pruned: self.predict_widths(tuple(pruned.widths))
+            return WidthsPrice(self)
         if space is None:
             return None
         shapes = space()
@@ -100,6 +100,21 @@ class LutOracle:
             raise ConfigError("lut oracle: no widths template for this model (its builder takes no widths); "
                               "use predict_signatures or resource(model)")
         return self.table.predict(self.template.signatures_for(widths))
+
+
+@dataclass(frozen=True)
+class WidthsPrice:
+    """The table's price of a network from its `widths` alone, where the config's template reproduces the
+    network's signatures: callable on a pruned network, and `of_widths` prices widths with no network at all (the
+    width search's probes, netadapt.pruning.search)."""
+
+    oracle: LutOracle
+
+    def __call__(self, pruned: nn.Module) -> float:
+        return self.oracle.predict_widths(tuple(pruned.widths))
+
+    def of_widths(self, widths: tuple[int, ...]) -> float:
+        return self.oracle.predict_widths(tuple(widths))
 
 
 class LutResource(TimingSection, Protocol):

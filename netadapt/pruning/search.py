@@ -33,7 +33,10 @@ def search_width(model: nn.Module, group: ChannelGroup, target: float, resource:
                  granularity: int, min_channels: int) -> WidthChoice | None:
     """Binary search over the grid, assuming the resource grows with the width; None if even the smallest misses.
 
-    Each probe prunes a copy of `model` (by L2 norm) and asks `resource` for it.
+    Each probe prunes a copy of `model` (by L2 norm) and asks `resource` for it. Where `resource` prices widths
+    alone (`of_widths`, a table's template) and the model says which layers its widths are (`width_layers`), the
+    probes price the model's widths with the group's set to theirs, and only the width found is pruned, to be
+    priced on its copy; where that price differs, the search runs again with a copy at every probe.
     """
     widths = candidate_widths(group.width, math.lcm(granularity, group.multiple_of), min_channels)
     if not widths:
@@ -45,10 +48,57 @@ def search_width(model: nn.Module, group: ChannelGroup, target: float, resource:
             cache[w] = resource(pruned_copy(model, group, w))
         return cache[w]
 
+    probes = _probes_by_widths(model, group, resource)
+    if probes is not None:
+        width = _largest_meeting(widths, lambda w: probes.cost(w) <= target)
+        if width is None:
+            return None
+        if cost(width) == probes.cost(width):
+            return WidthChoice(group=group.name, width=width, resource=cost(width), evaluations=len(probes.priced))
     width = _largest_meeting(widths, lambda w: cost(w) <= target)
     if width is None:
         return None
     return WidthChoice(group=group.name, width=width, resource=cost(width), evaluations=len(cache))
+
+
+@dataclass(frozen=True)
+class _WidthsProbes:
+    """A group's widths priced from the model's widths, with no copy of the model: `slots` are those it sets."""
+
+    before: tuple[int, ...]
+    slots: tuple[int, ...]
+    of_widths: Callable[[tuple[int, ...]], float]
+    priced: dict[int, float]
+
+    def cost(self, width: int) -> float:
+        if width not in self.priced:
+            self.priced[width] = self.of_widths(tuple(width if i in self.slots else v
+                                                      for i, v in enumerate(self.before)))
+        return self.priced[width]
+
+
+def _probes_by_widths(model: nn.Module, group: ChannelGroup,
+                      resource: Callable[[nn.Module], float]) -> _WidthsProbes | None:
+    """Probes of `group`'s widths priced by `resource.of_widths`, or None where that cannot be done: no such
+    price, or a model that does not say which layers its widths are, or a width layer whose output channels the
+    group shares with another (a cut would not set that width to the group's)."""
+    of_widths = getattr(resource, "of_widths", None)
+    width_layers = getattr(model, "width_layers", None)
+    if of_widths is None or width_layers is None:
+        return None
+    before = tuple(model.widths)
+    slot_of = {id(layer): i for i, (_, layer) in enumerate(width_layers())}
+    slots = set()
+    for member in group.members:
+        layer = model.get_submodule(member.module)
+        if member.prunes_output and id(layer) in slot_of:
+            slot = slot_of[id(layer)]
+            if len(member.index_map) != before[slot] or before[slot] != group.width:
+                return None
+            slots.add(slot)
+    if not slots:
+        return None
+    return _WidthsProbes(before, tuple(sorted(slots)), of_widths, {})
 
 
 def search_width_paired(model: nn.Module, group: ChannelGroup, required: float, sampler: PairedSampler,
