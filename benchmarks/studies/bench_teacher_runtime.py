@@ -86,11 +86,11 @@ def main() -> None:
     last = batch.contiguous(memory_format=torch.channels_last)
     with torch.no_grad():
         gap = float((in_torch(last) - session(batch)).abs().max())
-        torch_ms = [median_ms(lambda: in_torch(last))]
-    session_ms = [median_ms(lambda: session(batch))]
-    with torch.no_grad():
-        torch_ms.append(median_ms(lambda: in_torch(last)))
-    session_ms.append(median_ms(lambda: session(batch)))
+    torch_ms, session_ms = [], []
+    for _ in range(2):  # alternating
+        with torch.no_grad():
+            torch_ms.append(median_ms(lambda: in_torch(last)))
+        session_ms.append(median_ms(lambda: session(batch)))
     print(f"teacher forward, batch {recipe.batch_size}: torch {torch_ms[0]:.0f} and {torch_ms[1]:.0f} ms, ONNX Runtime "
           f"{session_ms[0]:.0f} and {session_ms[1]:.0f} ms; largest output difference {gap:.1e}")
 

@@ -111,7 +111,7 @@ class WidthsPrice:
     oracle: LutOracle
 
     def __call__(self, pruned: nn.Module) -> float:
-        return self.oracle.predict_widths(tuple(pruned.widths))
+        return self.of_widths(pruned.widths)
 
     def of_widths(self, widths: tuple[int, ...]) -> float:
         return self.oracle.predict_widths(tuple(widths))
