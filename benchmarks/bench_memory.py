@@ -5,8 +5,10 @@ A small encoder-decoder (three channel groups, defined here) is pruned one chann
 steps of `--step` of the initial MACs), so a run has many iterations; resident memory (VmRSS, from
 /proc/self/statm) and the number of live Python objects are read after each iteration's history row is written.
 Each variant runs in its own process, one after the other, on one thread:
-  netadapt           as installed: importing netadapt bounds oneDNN's primitive cache at 512 entries, and the
-                     engine hands freed heap pages back to the system after every iteration
+  netadapt           as installed: importing netadapt bounds oneDNN's primitive cache at 512 entries and has
+                     glibc reuse freed heap blocks, and the engine hands freed heap pages back to the system after
+                     every iteration
+  glibc-defaults     as installed, but glibc's own malloc thresholds (NETADAPT_REUSE_HEAP=0)
   onednn-cache-1024  oneDNN's own default capacity (ONEDNN_PRIMITIVE_CACHE_CAPACITY=1024), heap trimmed
   no-trim            capacity 512, heap not trimmed (netadapt.pruning.engine.release_freed_memory only collects garbage)
   onednn-cache-0     ONEDNN_PRIMITIVE_CACHE_CAPACITY=0: no cache, every convolution builds its kernel
@@ -35,7 +37,8 @@ from torch import nn
 from netadapt.io import write_json_atomic
 
 RESULTS = Path(__file__).resolve().parent / "results"
-VARIANTS = {"netadapt": {}, "onednn-cache-1024": {"ONEDNN_PRIMITIVE_CACHE_CAPACITY": "1024"}, "no-trim": {},
+VARIANTS = {"netadapt": {}, "glibc-defaults": {"NETADAPT_REUSE_HEAP": "0"},
+            "onednn-cache-1024": {"ONEDNN_PRIMITIVE_CACHE_CAPACITY": "1024"}, "no-trim": {},
             "onednn-cache-0": {"ONEDNN_PRIMITIVE_CACHE_CAPACITY": "0"}, "no-onednn": {}}
 
 

@@ -546,3 +546,27 @@ def test_compare_uniform_gives_the_uniform_network_the_same_fine_tune_and_says_w
     assert ship["better"] == ("netadapt" if na["test"] >= uniform["test"] else "uniform")
     assert na["latency_ms"] > 0 and uniform["latency_ms"] > 0  # timed beside the reference in one sitting
     assert ship["sentence"] in format_summary(result.summary, tmp_path / "run")
+
+
+def test_the_uniform_counterpart_is_served_the_teachers_outputs_on_the_final_networks_batches(tmp_path, monkeypatch):
+    from netadapt.pruning import engine as engine_module
+    from netadapt.pruning.teacher_outputs import TeacherOutputs
+
+    kept = []
+
+    class Recorded(TeacherOutputs):
+        def __init__(self, teacher, limit_bytes=None):
+            super().__init__(teacher, limit_bytes if limit_bytes is not None else self.limit)
+            kept.append(self)
+
+    cfg = toy_config(compare_uniform=True, long_term={"steps": 3, "batch_size": 8, "distill": 1.0})
+    summaries = []
+    for limit in (2**30, 0):  # outputs kept, then none kept: the same networks
+        Recorded.limit = limit
+        monkeypatch.setattr(engine_module, "TeacherOutputs", Recorded)
+        summaries.append(engine(cfg).run(tmp_path / f"run-{limit}").summary)
+    total = summaries[0]["ship"]["steps"]["uniform"]
+    assert (kept[0].misses, kept[0].hits) == (total, 3)  # the final's 3 batches, then the uniform's first 3 again
+    assert (kept[1].misses, kept[1].hits) == (3 + total, 0)
+    assert summaries[0]["ship"]["uniform"]["test"] == summaries[1]["ship"]["uniform"]["test"]
+    assert summaries[0]["test_after"] == summaries[1]["test_after"]

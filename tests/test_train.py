@@ -15,6 +15,7 @@ from netadapt.app.cli import main
 from netadapt.errors import ConfigError
 from netadapt.pruning.checkpointed import checkpointed_finetune, state_path_for
 from netadapt.pruning.finetune import TrainingDiverged, finetune, lr_factor
+from netadapt.pruning.teacher_outputs import TeacherOutputs
 from netadapt.runs.checkpoint import read_checkpoint
 from netadapt.runs.config import TrainConfig, config_from_dict
 from netadapt.tasks import create_task
@@ -337,3 +338,34 @@ def test_a_checkpointed_finetune_refuses_the_state_of_another_seed(tmp_path, mon
         checkpointed_finetune(create_model(cfg), task, train, out, cfg.model, seed=4, every=2, progress=False)
     assert str(err.value) == (f"{tmp_path / 'net.state.pt'}: an unfinished fine-tune of another network, recipe or "
                               f"seed; delete it to start this one afresh")
+
+
+def test_kept_teacher_outputs_serve_a_second_fine_tune_on_the_same_batches_and_change_no_weight():
+    cfg = small_cfg()
+    task = create_task(cfg)
+    teacher = create_model(config_from_dict({**SMALL, "seed": 7})).eval()
+    recipe = TrainConfig(steps=6, batch_size=4, optimizer="adamw", lr=0.003, distill=1.0, channels_last=True)
+    outputs = TeacherOutputs(teacher)
+    trained = []
+    for kept in (None, outputs, outputs):
+        torch.manual_seed(3)
+        student = create_model(cfg)
+        finetune(student, task, recipe, seed=2, progress=False, teacher=teacher, teacher_outputs=kept)
+        trained.append(student.state_dict())
+    assert (outputs.misses, outputs.hits) == (6, 6)  # the third fine-tune saw the second's six batches
+    for state in trained[1:]:
+        assert all(torch.equal(state[k], trained[0][k]) for k in state)
+    other_seed = create_model(cfg)
+    finetune(other_seed, task, recipe, seed=9, progress=False, teacher=teacher, teacher_outputs=outputs)
+    assert outputs.misses == 12  # other batches: computed, never served another batch's output
+    full = TeacherOutputs(teacher, limit_bytes=0)
+    finetune(create_model(cfg), task, recipe, seed=2, progress=False, teacher=teacher, teacher_outputs=full)
+    assert (full.bytes, full.hits) == (0, 0)
+
+
+def test_teacher_outputs_kept_for_another_teacher_are_refused():
+    cfg = small_cfg()
+    teacher = create_model(cfg)
+    with pytest.raises(ValueError, match=r"^long-term: teacher_outputs were kept for another teacher network"):
+        finetune(create_model(cfg), create_task(cfg), TrainConfig(steps=1, batch_size=2, distill=1.0),
+                 progress=False, desc="long-term", teacher=teacher, teacher_outputs=TeacherOutputs(create_model(cfg)))

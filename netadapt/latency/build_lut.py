@@ -263,6 +263,10 @@ def measure_networks(setup: ModelSetup, widths_list: list[tuple[int, ...]], opts
 # round runs each network for NETWORK_BLOCK_WARMUP untimed calls before its timed ones.
 NETWORK_CALLS_PER_ROUND = 60
 NETWORK_BLOCK_WARMUP = 20
+# A build's calibration keeps its rounds (what outlasts a slow spell) and times fewer calls in each: the median of
+# 180 calls per network fits the calibration as the median of 360 did (docs/latency.md, "How many rounds the
+# calibration takes"), in 40% less time.
+CALIBRATION_CALLS_PER_ROUND = 30
 
 
 def network_samples(setup: ModelSetup, widths_list: list[tuple[int, ...]], opts: BuildOptions, rounds: int,
@@ -428,13 +432,14 @@ def build_table(setup: ModelSetup, opts: BuildOptions, out: str | Path | None = 
     if progress is not None:
         progress(f"whole networks for calibration: {len(networks)}")
     # round-robin over all of them: a load drift touches every network alike
-    samples = network_samples(setup, networks, opts, opts.calibration_rounds, space=space)
+    samples = network_samples(setup, networks, opts, opts.calibration_rounds,
+                              calls_per_round=CALIBRATION_CALLS_PER_ROUND, space=space)
     measured = [float(np.median([v for block in s for v in block])) for s in samples]
     how = _HOW_MEASURED.format(passes=opts.passes, repeats=opts.repeats, warmup=opts.warmup,
                                networks=len(networks), clock=_CLOCK_WORDS[signature_clock(opts)],
                                protocol=_BUILD_PROTOCOL.format(rounds=opts.calibration_rounds,
                                                                block_warmup=NETWORK_BLOCK_WARMUP,
-                                                               calls=NETWORK_CALLS_PER_ROUND))
+                                                               calls=CALIBRATION_CALLS_PER_ROUND))
     table = LatencyTable(_meta(setup, opts, "measured", how, space), entries)
     calibration = fit_calibration(table, [(template.signatures_for(w), ms) for w, ms in zip(networks, measured)])
     seconds = time.perf_counter() - started

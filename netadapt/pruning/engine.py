@@ -12,6 +12,7 @@ measurement, the fine-tunes (`evaluation`), the run directory's restore, the uni
 
 from __future__ import annotations
 
+import functools
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -75,6 +76,7 @@ from netadapt.pruning.schedule import ReductionSchedule
 from netadapt.pruning.screening import recoveries, screen, to_fine_tune
 from netadapt.pruning.ship import FineTuneSteps, ship_verdict
 from netadapt.pruning.spread import check_spread
+from netadapt.pruning.teacher_outputs import TeacherOutputs
 from netadapt.pruning.uniform_baselines import fine_tuned_counterpart, uniform_baseline
 from netadapt.runs.checkpoint import read_checkpoint
 from netadapt.runs.config import RunConfig, dump_config
@@ -291,8 +293,10 @@ class NetAdapt:
         network's latency as the last paired check against the reference estimated it (else the oracle prices it).
         `budget_check`: with resource.confirm on a table, the last measured check of the stop."""
         example, metric = self.example.to(self.device), self.task.metric
+        # The final and its uniform counterpart share the long-term seed and teacher: its outputs run once.
+        outputs = TeacherOutputs(reference) if self.device.type == "cpu" and self.na.compare_uniform else None
         long_term_finetune(rd, reference, current, prune_history, self.cfg, self.task, self.device, self.progress,
-                           self._log, checkpointed_finetune)
+                           self._log, functools.partial(checkpointed_finetune, teacher_outputs=outputs))
         final_test = self.task.evaluate(current, "test", device=self.device)
         export_final(rd, reference, current, prune_history, self.cfg.input_size, example, self.device)
         checker = None if self._paired is None else (lambda: reference_checker(reference, self.oracle, self._paired))
@@ -304,7 +308,8 @@ class NetAdapt:
         timer = create_oracle(self.cfg, "latency")  # the end-of-run timing: this machine, the configured runtime
         if self.na.compare_uniform:  # priced as the final network is, or by an absolute price on a measured oracle
             price = self._search.price(current) if self._search is not None else pruned_price
-            uniform = fine_tuned_counterpart(reference, current, example, self.cfg, self.task, self.device, finetune,
+            uniform = fine_tuned_counterpart(reference, current, example, self.cfg, self.task, self.device,
+                                             functools.partial(finetune, teacher_outputs=outputs),
                                              price, steps, self.progress, self._log,
                                              self._latency_ratio(timer, current))
         latency = measured_latency(timer, reference, current, *([uniform[0]] if uniform else []))

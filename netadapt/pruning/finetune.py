@@ -11,7 +11,7 @@ import copy
 import math
 import time
 from dataclasses import dataclass
-from typing import Any, Iterator
+from typing import Any, Callable, Iterator
 
 import torch
 from torch import nn
@@ -19,6 +19,7 @@ from torch.utils.data import DataLoader
 from tqdm.auto import tqdm
 
 from netadapt.errors import ConfigError, RunError
+from netadapt.pruning.teacher_outputs import TeacherOutputs
 
 __all__ = ["TrainResult", "TrainState", "TrainingDiverged", "resolve_device", "lr_factor", "make_optimizer",
            "finetune"]
@@ -108,17 +109,21 @@ def distill_loss(task: Any, output: torch.Tensor, teacher_output: torch.Tensor) 
 
 def finetune(model: nn.Module, task: Any, cfg: Any, *, device: torch.device | str = "cpu", seed: int = 0,
              workers: int = 0, progress: bool = True, desc: str = "train", resume: TrainState | None = None,
-             stop_at: int | None = None, teacher: nn.Module | None = None) -> TrainResult:
+             stop_at: int | None = None, teacher: nn.Module | None = None,
+             teacher_outputs: TeacherOutputs | None = None) -> TrainResult:
     """Train `model` in place for `cfg.steps` mini-batches of `task`'s train split.
 
     `resume` continues a fine-tune from the state an earlier call returned; `stop_at` ends this call before that
     step (the schedule still spans `cfg.steps`), and the result's `state` is where to continue. With
     `cfg.distill` > 0 the loss adds that weight times the distance to `teacher`'s output on the same batch (the
-    parent network for a proposal, the reference for the long-term fine-tune).
+    parent network for a proposal, the reference for the long-term fine-tune). `teacher_outputs`, kept for
+    `teacher`, serves the teacher's output on a batch it has seen (netadapt.pruning.teacher_outputs).
     """
     if getattr(cfg, "distill", 0.0) > 0 and teacher is None:
         raise ConfigError(f"{desc}: distill is {cfg.distill} but this fine-tune has no teacher network (the "
                           f"reference's own training has none); set distill: 0 there")
+    if teacher_outputs is not None and teacher_outputs.teacher is not teacher:
+        raise ValueError(f"{desc}: teacher_outputs were kept for another teacher network than this fine-tune's")
     device = torch.device(device)
     start_step = resume.step if resume is not None else 0
     stop = cfg.steps if stop_at is None else min(stop_at, cfg.steps)
@@ -128,6 +133,7 @@ def finetune(model: nn.Module, task: Any, cfg: Any, *, device: torch.device | st
     if cfg.channels_last:
         model.to(memory_format=torch.channels_last)
     teacher = _teacher(teacher, cfg, device, memory_format)
+    teach = None if teacher is None else _teaching(teacher, teacher_outputs)
     optimizer = make_optimizer(model, cfg)
     scheduler = torch.optim.lr_scheduler.LambdaLR(optimizer, lambda s: lr_factor(s, cfg))
     if resume is not None:
@@ -145,7 +151,7 @@ def finetune(model: nn.Module, task: Any, cfg: Any, *, device: torch.device | st
             rgb, target = next(batches)
             rgb = rgb.to(device, memory_format=memory_format, non_blocking=True)
             target = target.to(device, non_blocking=True)
-            value = _train_step(model, task, cfg, rgb, target, teacher, optimizer, scheduler, desc, step)
+            value = _train_step(model, task, cfg, rgb, target, teach, optimizer, scheduler, desc, step)
             losses.append(value)
             images += rgb.shape[0]
             if step == min(start_step + 2, stop - 1):  # the first steps pay for allocation and caches
@@ -173,17 +179,27 @@ def _teacher(teacher: nn.Module | None, cfg: Any, device: torch.device,
     return None
 
 
+def _teaching(teacher: nn.Module, outputs: TeacherOutputs | None) -> Callable[[torch.Tensor], torch.Tensor]:
+    """The teacher's output on a batch: computed under no_grad, or served by `outputs` where it keeps them."""
+    if outputs is not None:
+        return lambda rgb: outputs.output(teacher, rgb)
+
+    def teach(rgb: torch.Tensor) -> torch.Tensor:
+        with torch.no_grad():
+            return teacher(rgb)
+    return teach
+
+
 def _train_step(model: nn.Module, task: Any, cfg: Any, rgb: torch.Tensor, target: torch.Tensor,
-                teacher: nn.Module | None, optimizer: torch.optim.Optimizer, scheduler: Any, desc: str,
-                step: int) -> float:
-    """Step `step` of fine-tune `desc` on a batch: the task's loss (plus distillation from `teacher`), one
-    optimizer and schedule step; returns the loss, and raises TrainingDiverged when it is not finite."""
+                teach: Callable[[torch.Tensor], torch.Tensor] | None, optimizer: torch.optim.Optimizer,
+                scheduler: Any, desc: str, step: int) -> float:
+    """Step `step` of fine-tune `desc` on a batch: the task's loss (plus distillation from the teacher's output,
+    `teach`), one optimizer and schedule step; returns the loss, and raises TrainingDiverged when it is not
+    finite."""
     output = model(rgb)
     loss = task.loss(output, target)
-    if teacher is not None:
-        with torch.no_grad():
-            teacher_output = teacher(rgb)
-        loss = loss + cfg.distill * distill_loss(task, output, teacher_output)
+    if teach is not None:
+        loss = loss + cfg.distill * distill_loss(task, output, teach(rgb))
     value = float(loss.detach())
     if not math.isfinite(value):
         raise TrainingDiverged(f"{desc}: loss became {value} at step {step}; lower the learning rate")
