@@ -6,7 +6,7 @@ plugins (the registries), and the shared modules errors, schema, io, interrupt, 
 
 Importing it bounds oneDNN's kernel cache at 512 entries unless ONEDNN_PRIMITIVE_CACHE_CAPACITY is set, and on
 glibc has large blocks served from the heap and freed ones kept for reuse unless NETADAPT_REUSE_HEAP=0 (see
-netadapt.runs.memory): a long run's memory then stays flat, and a CPU training step runs about 20% faster. It
+netadapt.runs.memory): a long run's memory then stays flat, and a CPU training step runs about a sixth faster. It
 also registers every built-in model, task, oracle, runtime and executor, so the registries are complete before
 any config is read.
 """

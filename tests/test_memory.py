@@ -54,3 +54,36 @@ print(before - rss_mb())
 def test_release_freed_memory_hands_freed_heap_pages_back():
     out = subprocess.run([sys.executable, "-c", HEAP], capture_output=True, text=True, check=True).stdout
     assert float(out) > 150  # MB returned to the system
+
+
+# A 64 MB block allocated, written and freed 20 times; the minor page faults it took.
+REUSE = """
+import resource
+import netadapt
+import torch
+from netadapt.runs.memory import reuse_freed_blocks
+torch.ones(16 * 2**20)  # the first block maps its pages in either case
+before = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
+for _ in range(20):
+    torch.ones(16 * 2**20)
+print(resource.getrusage(resource.RUSAGE_SELF).ru_minflt - before, reuse_freed_blocks())
+"""
+
+
+def faults_and_reuse(**env_vars: str) -> tuple[int, bool]:
+    env = {k: v for k, v in os.environ.items() if not k.startswith(("MALLOC_", "NETADAPT_REUSE"))}
+    env.update(env_vars)
+    out = subprocess.run([sys.executable, "-c", REUSE], env=env, capture_output=True, text=True, check=True).stdout
+    faults, reused = out.split()
+    return int(faults), reused == "True"
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="mallopt is glibc's")
+def test_importing_netadapt_has_glibc_reuse_freed_blocks_unless_told_not_to():
+    reused_faults, reused = faults_and_reuse()
+    default_faults, default = faults_and_reuse(NETADAPT_REUSE_HEAP="0")
+    own_faults, own = faults_and_reuse(MALLOC_MMAP_THRESHOLD_="131072")
+    assert (reused, default, own) == (True, False, False)
+    assert default_faults > 20 * 10_000  # every 64 MB block mapped afresh: 16,384 pages each
+    assert own_faults > 20 * 10_000
+    assert reused_faults < 3 * 16_384  # the heap grown once or twice, then its pages reused

@@ -293,7 +293,7 @@ class NetAdapt:
         network's latency as the last paired check against the reference estimated it (else the oracle prices it).
         `budget_check`: with resource.confirm on a table, the last measured check of the stop."""
         example, metric = self.example.to(self.device), self.task.metric
-        # The final and its uniform counterpart share the long-term seed and teacher: its outputs run once.
+        # The final and its uniform counterpart share the long-term seed and teacher: the teacher runs once a batch.
         outputs = TeacherOutputs(reference) if self.device.type == "cpu" and self.na.compare_uniform else None
         long_term_finetune(rd, reference, current, prune_history, self.cfg, self.task, self.device, self.progress,
                            self._log, functools.partial(checkpointed_finetune, teacher_outputs=outputs))

@@ -2,10 +2,10 @@
 
 The end of a run gives two networks the long-term recipe with the reference as teacher and the same seed: the
 final network, then the uniform network it is compared with (`netadapt.compare_uniform`). Both see the same
-batches, so the teacher's forward on each of them (a fifth of a distilled step on a CPU) need run only once.
-`TeacherOutputs` keeps the teacher's output per batch, keyed by a digest of the batch's bytes (a batch the teacher
-has not seen is never served another's output), up to `limit_bytes`; past it, new batches are computed and not
-kept. The outputs are those the teacher computes; only the time changes.
+batches, so the teacher's forward on each of them (about a quarter of a distilled step on a CPU) need run only
+once. `TeacherOutputs` keeps the teacher's output per batch, keyed by a digest of the batch's bytes (a batch the
+teacher has not seen is never served another's output), up to `limit_bytes`; past it, new batches are computed
+and not kept. The outputs are those the teacher computes; only the time changes.
 """
 
 from __future__ import annotations

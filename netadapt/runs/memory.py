@@ -13,7 +13,7 @@ A training step on a CPU allocates and frees tensors of megabytes (activations, 
 blocks by mapping fresh pages, which the kernel zero-fills on first touch, and unmaps them on free: about 67,000
 page faults a step of the quick config's long-term fine-tune. `import netadapt` also calls
 `reuse_freed_blocks()`, which has glibc serve blocks up to 1 GiB from its heap and keep freed ones there: the
-faults fall to a few hundred a step and the step runs about 20% faster, with the same results
+faults fall to a few hundred a step and the step runs about a sixth faster (1.17x), with the same results
 (`benchmarks/bench_allocator.py`). The trim after every iteration still hands the pages back. NETADAPT_REUSE_HEAP=0
 leaves glibc as it is, and so does an environment that sets MALLOC_MMAP_THRESHOLD_, MALLOC_TRIM_THRESHOLD_ or a
 glibc.malloc tunable.
