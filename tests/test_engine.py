@@ -555,18 +555,14 @@ def test_the_uniform_counterpart_is_served_the_teachers_outputs_on_the_final_net
     kept = []
 
     class Recorded(TeacherOutputs):
-        def __init__(self, teacher, limit_bytes=None):
-            super().__init__(teacher, limit_bytes if limit_bytes is not None else self.limit)
+        def __init__(self, teacher):
+            super().__init__(teacher)
             kept.append(self)
 
+    monkeypatch.setattr(engine_module, "TeacherOutputs", Recorded)
     cfg = toy_config(compare_uniform=True, long_term={"steps": 3, "batch_size": 8, "distill": 1.0})
-    summaries = []
-    for limit in (2**30, 0):  # outputs kept, then none kept: the same networks
-        Recorded.limit = limit
-        monkeypatch.setattr(engine_module, "TeacherOutputs", Recorded)
-        summaries.append(engine(cfg).run(tmp_path / f"run-{limit}").summary)
-    total = summaries[0]["ship"]["steps"]["uniform"]
-    assert (kept[0].misses, kept[0].hits) == (total, 3)  # the final's 3 batches, then the uniform's first 3 again
-    assert (kept[1].misses, kept[1].hits) == (3 + total, 0)
-    assert summaries[0]["ship"]["uniform"]["test"] == summaries[1]["ship"]["uniform"]["test"]
-    assert summaries[0]["test_after"] == summaries[1]["test_after"]
+    summary = engine(cfg).run(tmp_path / "run").summary
+    total = summary["ship"]["steps"]["uniform"]
+    # one set of outputs: the final's 3 batches computed, then the uniform's first 3 served and the rest computed
+    # (that a served output trains the same weights: tests/test_train.py)
+    assert [(k.misses, k.hits) for k in kept] == [(total, 3)]

@@ -119,11 +119,7 @@ def finetune(model: nn.Module, task: Any, cfg: Any, *, device: torch.device | st
     parent network for a proposal, the reference for the long-term fine-tune). `teacher_outputs`, kept for
     `teacher`, serves the teacher's output on a batch it has seen (netadapt.pruning.teacher_outputs).
     """
-    if getattr(cfg, "distill", 0.0) > 0 and teacher is None:
-        raise ConfigError(f"{desc}: distill is {cfg.distill} but this fine-tune has no teacher network (the "
-                          f"reference's own training has none); set distill: 0 there")
-    if teacher_outputs is not None and teacher_outputs.teacher is not teacher:
-        raise ValueError(f"{desc}: teacher_outputs were kept for another teacher network than this fine-tune's")
+    _check_teacher(cfg, teacher, teacher_outputs, desc)
     device = torch.device(device)
     start_step = resume.step if resume is not None else 0
     stop = cfg.steps if stop_at is None else min(stop_at, cfg.steps)
@@ -169,6 +165,15 @@ def finetune(model: nn.Module, task: Any, cfg: Any, *, device: torch.device | st
     state = TrainState(step=stop, optimizer=optimizer.state_dict(), scheduler=scheduler.state_dict())
     return TrainResult(steps=stop - start_step, losses=tuple(losses), seconds=seconds, images_per_s=rate,
                        state=state)
+
+
+def _check_teacher(cfg: Any, teacher: nn.Module | None, outputs: TeacherOutputs | None, desc: str) -> None:
+    """A distilled fine-tune needs its teacher, and kept outputs must be that teacher's."""
+    if getattr(cfg, "distill", 0.0) > 0 and teacher is None:
+        raise ConfigError(f"{desc}: distill is {cfg.distill} but this fine-tune has no teacher network (the "
+                          f"reference's own training has none); set distill: 0 there")
+    if outputs is not None and outputs.teacher is not teacher:
+        raise ValueError(f"{desc}: teacher_outputs were kept for another teacher network than this fine-tune's")
 
 
 def _teacher(teacher: nn.Module | None, cfg: Any, device: torch.device,
