@@ -6,7 +6,7 @@ import sys
 
 import pytest
 
-from netadapt.runs.memory import ONEDNN_CACHE_VARIABLE
+from netadapt.runs.memory import ONEDNN_CACHE_VARIABLE, reuse_freed_blocks
 
 # 300 input shapes of one convolution, two oneDNN primitives each (600 in all), then the first shape again:
 # its primitives are rebuilt only if the cache held fewer than 600.
@@ -56,34 +56,41 @@ def test_release_freed_memory_hands_freed_heap_pages_back():
     assert float(out) > 150  # MB returned to the system
 
 
-# A 64 MB block allocated, written and freed 20 times; the minor page faults it took.
+# A 64 MB block allocated, written and freed 50 times; the minor page faults it took.
 REUSE = """
 import resource
 import netadapt
 import torch
-from netadapt.runs.memory import reuse_freed_blocks
 torch.ones(16 * 2**20)  # the first block maps its pages in either case
 before = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
-for _ in range(20):
+for _ in range(50):
     torch.ones(16 * 2**20)
-print(resource.getrusage(resource.RUSAGE_SELF).ru_minflt - before, reuse_freed_blocks())
+print(resource.getrusage(resource.RUSAGE_SELF).ru_minflt - before)
 """
 
 
-def faults_and_reuse(**env_vars: str) -> tuple[int, bool]:
+def page_faults(**env_vars: str) -> int:
     env = {k: v for k, v in os.environ.items() if not k.startswith(("MALLOC_", "NETADAPT_REUSE"))}
     env.update(env_vars)
-    out = subprocess.run([sys.executable, "-c", REUSE], env=env, capture_output=True, text=True, check=True).stdout
-    faults, reused = out.split()
-    return int(faults), reused == "True"
+    return int(subprocess.run([sys.executable, "-c", REUSE], env=env, capture_output=True, text=True,
+                              check=True).stdout)
 
 
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="mallopt is glibc's")
-def test_importing_netadapt_has_glibc_reuse_freed_blocks_unless_told_not_to():
-    reused_faults, reused = faults_and_reuse()
-    default_faults, default = faults_and_reuse(NETADAPT_REUSE_HEAP="0")
-    own_faults, own = faults_and_reuse(MALLOC_MMAP_THRESHOLD_="131072")
-    assert (reused, default, own) == (True, False, False)
-    assert default_faults > 20 * 10_000  # every 64 MB block mapped afresh: 16,384 pages each
-    assert own_faults > 20 * 10_000
-    assert reused_faults < 3 * 16_384  # the heap grown once or twice, then its pages reused
+def test_importing_netadapt_has_glibc_reuse_freed_blocks_instead_of_mapping_fresh_pages():
+    reused, default = page_faults(), page_faults(NETADAPT_REUSE_HEAP="0")
+    assert default > 50 * 10_000  # every 64 MB block mapped afresh: 16,384 pages each
+    assert reused < default / 5  # the heap grown a few times, then its pages reused
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="mallopt is glibc's")
+@pytest.mark.parametrize("variable,value,reused", [
+    (None, None, True), ("NETADAPT_REUSE_HEAP", "0", False), ("NETADAPT_REUSE_HEAP", "1", True),
+    ("MALLOC_MMAP_THRESHOLD_", "131072", False), ("MALLOC_TRIM_THRESHOLD_", "131072", False),
+    ("GLIBC_TUNABLES", "glibc.malloc.mmap_threshold=131072", False)])
+def test_the_heap_is_left_to_glibc_where_the_environment_asks(monkeypatch, variable, value, reused):
+    for name in ("NETADAPT_REUSE_HEAP", "MALLOC_MMAP_THRESHOLD_", "MALLOC_TRIM_THRESHOLD_", "GLIBC_TUNABLES"):
+        monkeypatch.delenv(name, raising=False)
+    if variable is not None:
+        monkeypatch.setenv(variable, value)
+    assert reuse_freed_blocks() is reused

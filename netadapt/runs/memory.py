@@ -60,6 +60,8 @@ def reuse_freed_blocks() -> bool:
             or any(v in os.environ for v in _MALLOC_VARIABLES) \
             or "glibc.malloc." in os.environ.get("GLIBC_TUNABLES", ""):
         return False
+    # Both thresholds: setting either turns glibc's adaptive mmap threshold off, and the trim threshold alone leaves
+    # every block above 128 KiB to a fresh mapping (twice as slow a step as glibc's defaults here).
     return bool(mallopt(_M_MMAP_THRESHOLD, HEAP_BLOCK_BYTES)) and bool(mallopt(_M_TRIM_THRESHOLD, HEAP_BLOCK_BYTES))
 
 
