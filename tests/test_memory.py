@@ -1,6 +1,7 @@
 """A long run's memory: importing netadapt bounds oneDNN's kernel cache, unless the environment already does."""
 
 import os
+import platform
 import subprocess
 import sys
 
@@ -76,14 +77,14 @@ def page_faults(**env_vars: str) -> int:
                               check=True).stdout)
 
 
-@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="mallopt is glibc's")
+@pytest.mark.skipif(platform.libc_ver()[0] != "glibc", reason="mallopt is glibc's")
 def test_importing_netadapt_has_glibc_reuse_freed_blocks_instead_of_mapping_fresh_pages():
     reused, default = page_faults(), page_faults(NETADAPT_REUSE_HEAP="0")
     assert default > 50 * 10_000  # every 64 MB block mapped afresh: 16,384 pages each
     assert reused < default / 5  # the heap grown a few times, then its pages reused
 
 
-@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="mallopt is glibc's")
+@pytest.mark.skipif(platform.libc_ver()[0] != "glibc", reason="mallopt is glibc's")
 @pytest.mark.parametrize("variable,value,reused", [
     (None, None, True), ("NETADAPT_REUSE_HEAP", "0", False), ("NETADAPT_REUSE_HEAP", "1", True),
     ("MALLOC_MMAP_THRESHOLD_", "131072", False), ("MALLOC_TRIM_THRESHOLD_", "131072", False),

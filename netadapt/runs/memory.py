@@ -55,7 +55,7 @@ def reuse_freed_blocks() -> bool:
     """Have glibc serve blocks up to HEAP_BLOCK_BYTES from its heap and keep freed heap at its top (mallopt);
     True where it did. Not on other C libraries or systems, nor with NETADAPT_REUSE_HEAP=0, nor where the
     environment sets glibc's malloc thresholds or tunables."""
-    mallopt = _mallopt()
+    mallopt = _glibc("mallopt")
     if mallopt is None or os.environ.get(REUSE_HEAP_VARIABLE) == "0" \
             or any(v in os.environ for v in _MALLOC_VARIABLES) \
             or "glibc.malloc." in os.environ.get("GLIBC_TUNABLES", ""):
@@ -68,23 +68,14 @@ def reuse_freed_blocks() -> bool:
 def release_freed_memory() -> None:
     """Collect garbage, then have glibc return its free heap pages to the system (elsewhere: only the collection)."""
     gc.collect()
-    trim = _malloc_trim()
+    trim = _glibc("malloc_trim")
     if trim is not None:
         trim(0)
 
 
-@lru_cache(maxsize=1)
-def _malloc_trim() -> Callable[[int], int] | None:
-    return _glibc("malloc_trim")  # musl and others have none
-
-
-@lru_cache(maxsize=1)
-def _mallopt() -> Callable[[int, int], int] | None:
-    return _glibc("mallopt")
-
-
+@lru_cache(maxsize=None)
 def _glibc(name: str) -> Callable[..., int] | None:
-    """A function of glibc's, on Linux with glibc; else None."""
+    """A function of glibc's, on Linux with glibc; else None (musl and others have no malloc_trim or mallopt)."""
     if not sys.platform.startswith("linux") or platform.libc_ver()[0] != "glibc":
         return None
     try:
