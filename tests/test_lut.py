@@ -267,6 +267,43 @@ def test_the_width_search_prices_its_probes_from_widths_and_finds_what_a_copy_at
     assert [search.search_width(model, g, target, Wrong(), 8, 8) for g in groups] == by_copies
 
 
+def test_the_spread_step_prices_its_probes_from_widths_and_finds_what_a_cut_at_every_probe_finds(monkeypatch):
+    import torch
+
+    from netadapt.oracles.lut import WidthsPrice
+    from netadapt.pruning import spread
+    from netadapt.pruning.floors import WidthFloors
+    from netadapt.pruning.groups import channel_groups
+    from netadapt.runs.config import NetAdaptConfig
+
+    cfg = tiny_config()
+    oracle = tiny_lut_oracle(cfg)
+    model = create_model(cfg)
+    example = torch.zeros(1, 3, 64, 64)
+    price = oracle.pricer_for(model)
+    assert isinstance(price, WidthsPrice)
+    groups = channel_groups(model, example)
+    floors = WidthFloors.of(NetAdaptConfig(min_channels=8), model, example)
+    target = oracle.resource(model) * 0.9
+    cuts = []
+    real = spread.spread_cut
+    monkeypatch.setattr(spread, "spread_cut", lambda *args: cuts.append(args[2]) or real(*args))
+    by_widths = spread.spread_widths(model, groups, example, price, target, 8, floors)
+    cut = len(cuts)
+    by_cuts = spread.spread_widths(model, groups, example, lambda m: price(m), target, 8, floors)  # no of_widths
+    assert by_widths == by_cuts and by_cuts is not None and by_cuts[1] <= target
+    assert cut == 1 < len(cuts) - cut  # only the widths found are cut
+
+    class Wrong:  # prices widths 5% dear: the widths found are checked on their cut, and the search runs again
+        __call__ = staticmethod(price)
+
+        @staticmethod
+        def of_widths(widths):
+            return price.of_widths(widths) * 1.05
+
+    assert spread.spread_widths(model, groups, example, Wrong(), target, 8, floors) == by_cuts
+
+
 def test_an_iterations_parent_is_checked_against_the_template_once_however_often_it_is_priced(monkeypatch):
     import torch
 

@@ -11,7 +11,7 @@ from torch import nn
 from netadapt.latency.paired import PairedSampler, PairedSaving
 from netadapt.pruning.groups import ChannelGroup, pruned_copy
 
-__all__ = ["WidthChoice", "candidate_widths", "search_width", "search_width_paired"]
+__all__ = ["WidthChoice", "candidate_widths", "search_width", "search_width_paired", "width_slots"]
 
 
 @dataclass(frozen=True)
@@ -77,14 +77,13 @@ class _WidthsProbes:
         return self.priced[width]
 
 
-def _probes_by_widths(model: nn.Module, group: ChannelGroup,
-                      resource: Callable[[nn.Module], float]) -> _WidthsProbes | None:
-    """Probes of `group`'s widths priced by `resource.of_widths`, or None where that cannot be done: no such
-    price, or a model that does not say which layers its widths are, or a width layer whose output channels the
-    group shares with another (a cut would not set that width to the group's)."""
-    of_widths = getattr(resource, "of_widths", None)
+def width_slots(model: nn.Module, group: ChannelGroup) -> tuple[int, ...] | None:
+    """The slots of `model.widths` a cut of `group` sets to the group's width, or None where a cut's widths cannot be
+    read off that way: a model that does not say which layers its widths are (`width_layers`), a group that sets
+    no slot, or a width layer whose output channels the group shares with another (a cut would not set that width
+    to the group's)."""
     width_layers = getattr(model, "width_layers", None)
-    if of_widths is None or width_layers is None:
+    if width_layers is None:
         return None
     before = tuple(model.widths)
     slot_of = {id(layer): i for i, (_, layer) in enumerate(width_layers())}
@@ -96,9 +95,18 @@ def _probes_by_widths(model: nn.Module, group: ChannelGroup,
             if len(member.index_map) != before[slot] or before[slot] != group.width:
                 return None
             slots.add(slot)
-    if not slots:
+    return tuple(sorted(slots)) or None
+
+
+def _probes_by_widths(model: nn.Module, group: ChannelGroup,
+                      resource: Callable[[nn.Module], float]) -> _WidthsProbes | None:
+    """Probes of `group`'s widths priced by `resource.of_widths`, or None where that cannot be done: no such
+    price, or no `width_slots` for the group."""
+    of_widths = getattr(resource, "of_widths", None)
+    slots = width_slots(model, group) if of_widths is not None else None
+    if slots is None:
         return None
-    return _WidthsProbes(before, tuple(sorted(slots)), of_widths, {})
+    return _WidthsProbes(tuple(model.widths), slots, of_widths, {})
 
 
 def search_width_paired(model: nn.Module, group: ChannelGroup, required: float, sampler: PairedSampler,

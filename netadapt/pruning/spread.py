@@ -23,6 +23,7 @@ from torch import nn
 from netadapt.errors import ConfigError, RunError
 from netadapt.pruning.floors import WidthFloors
 from netadapt.pruning.groups import ChannelGroup, channel_groups, keep_indices, prune_group, shares_channel_axes
+from netadapt.pruning.search import width_slots
 from netadapt.pruning.uniform import uniform_widths
 from netadapt.runs.config import NetAdaptConfig
 
@@ -61,15 +62,57 @@ def spread_widths(model: nn.Module, groups: list[ChannelGroup], example: torch.T
                   price: Callable[[nn.Module], float], target: float, granularity: int,
                   floors: WidthFloors, probes: int = 14) -> tuple[dict[str, int], float] | None:
     """The widths of the largest common factor (bisected in `probes` steps) whose cut of `model` is priced at or
-    below `target`, and that price; None where even every group at its narrowest misses it, or nothing is cut."""
+    below `target`, and that price; None where even every group at its narrowest misses it, or nothing is cut.
+
+    Where `price` prices widths alone (`of_widths`, a table's template) and every group says which of
+    `model.widths` a cut sets (`width_slots`), the probes price widths with no cut, and only the widths found are
+    cut, to be priced on their copy; where that price differs, the search runs again with a cut at every probe."""
+    by_cut = _cached(lambda widths: float(price(spread_cut(model, example, widths, groups)[0])))
+    by_widths = _widths_price(model, groups, price)
+    if by_widths is not None:
+        found = _largest_factor(groups, by_widths, target, granularity, floors, probes)
+        if found is None or by_cut(found) == by_widths(found):
+            return None if found is None else (found, by_cut(found))
+    found = _largest_factor(groups, by_cut, target, granularity, floors, probes)
+    return None if found is None else (found, by_cut(found))
+
+
+def _cached(cost: Callable[[dict[str, int]], float]) -> Callable[[dict[str, int]], float]:
+    """`cost` of a widths dict, each one computed once."""
     cache: dict[tuple, float] = {}
 
-    def cost(widths: dict[str, int]) -> float:
-        key = tuple(widths.values())
+    def cached(widths: dict[str, int]) -> float:
+        key = tuple(widths.items())
         if key not in cache:
-            cache[key] = float(price(spread_cut(model, example, widths, groups)[0]))
+            cache[key] = cost(widths)
         return cache[key]
+    return cached
 
+
+def _widths_price(model: nn.Module, groups: list[ChannelGroup], price: Callable[[nn.Module], float]
+                  ) -> Callable[[dict[str, int]], float] | None:
+    """The price of `model` with each group at a width, from `model.widths` with the groups' slots set, or None
+    where that cannot be read off: no `of_widths`, groups sharing a channel axis, or a group with no slots."""
+    of_widths = getattr(price, "of_widths", None)
+    if of_widths is None or shares_channel_axes(groups):
+        return None
+    slots = {g.name: width_slots(model, g) for g in groups}
+    if any(s is None for s in slots.values()):
+        return None
+    before = tuple(model.widths)
+
+    def cost(widths: dict[str, int]) -> float:
+        values = list(before)
+        for name, width in widths.items():
+            for slot in slots[name]:
+                values[slot] = width
+        return float(of_widths(tuple(values)))
+    return _cached(cost)
+
+
+def _largest_factor(groups: list[ChannelGroup], cost: Callable[[dict[str, int]], float], target: float,
+                    granularity: int, floors: WidthFloors, probes: int) -> dict[str, int] | None:
+    """The widths of the largest common factor, bisected in `probes` steps, whose `cost` is at most `target`."""
     lo, hi, best = 0.0, 1.0, None
     for _ in range(probes):
         mid = (lo + hi) / 2
@@ -80,7 +123,7 @@ def spread_widths(model: nn.Module, groups: list[ChannelGroup], example: torch.T
             hi = mid
     if best is None or all(best[g.name] == g.width for g in groups):  # the last probe is every group at its floor
         return None
-    return best, cost(best)
+    return best
 
 
 def spread_cut(model: nn.Module, example: torch.Tensor, widths: dict[str, int],
