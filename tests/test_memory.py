@@ -57,14 +57,14 @@ def test_release_freed_memory_hands_freed_heap_pages_back():
     assert float(out) > 150  # MB returned to the system
 
 
-# A 64 MB block allocated, written and freed 20 times; the minor page faults it took.
+# A 64 MB block allocated, written and freed 50 times; the minor page faults it took.
 REUSE = """
 import resource
 import netadapt
 import torch
 torch.ones(16 * 2**20)  # the first block maps its pages in either case
 before = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
-for _ in range(20):
+for _ in range(50):
     torch.ones(16 * 2**20)
 print(resource.getrusage(resource.RUSAGE_SELF).ru_minflt - before)
 """
@@ -80,7 +80,7 @@ def page_faults(**env_vars: str) -> int:
 @pytest.mark.skipif(platform.libc_ver()[0] != "glibc", reason="mallopt is glibc's")
 def test_importing_netadapt_has_glibc_reuse_freed_blocks_instead_of_mapping_fresh_pages():
     reused, default = page_faults(), page_faults(NETADAPT_REUSE_HEAP="0")
-    assert default > 20 * 10_000  # every 64 MB block mapped afresh: 16,384 pages each
+    assert default > 50 * 10_000  # every 64 MB block mapped afresh: 16,384 pages each
     assert reused < default / 5  # the heap grown a few times, then its pages reused
 
 
