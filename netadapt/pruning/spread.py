@@ -69,11 +69,9 @@ def spread_widths(model: nn.Module, groups: list[ChannelGroup], example: torch.T
     cut, to be priced on their copy; where that price differs, the search runs again with a cut at every probe."""
     by_cut = _cached(lambda widths: float(price(spread_cut(model, example, widths, groups)[0])))
     by_widths = _widths_price(model, groups, price)
-    if by_widths is not None:
-        found = _largest_factor(groups, by_widths, target, granularity, floors, probes)
-        if found is None or by_cut(found) == by_widths(found):
-            return None if found is None else (found, by_cut(found))
-    found = _largest_factor(groups, by_cut, target, granularity, floors, probes)
+    found = _largest_factor(groups, by_widths or by_cut, target, granularity, floors, probes)
+    if found is not None and by_widths is not None and by_cut(found) != by_widths(found):
+        found = _largest_factor(groups, by_cut, target, granularity, floors, probes)
     return None if found is None else (found, by_cut(found))
 
 
